@@ -1,0 +1,29 @@
+"""Exception types raised by neuflow.
+
+Every error a user can cause derives from :class:`NeuFlowError`, so a CLI can
+report it in one line and exit non-zero. Each also derives from the built-in
+type that fits (``ValueError``, ``FileNotFoundError``...), so ordinary
+``except ValueError`` code keeps working.
+"""
+
+from __future__ import annotations
+
+
+class NeuFlowError(Exception):
+    """Base class of every error neuflow raises on bad input or bad files."""
+
+
+class InputError(NeuFlowError, ValueError):
+    """A tensor or array given to a public function has the wrong shape, dtype or values."""
+
+
+class FileFormatError(NeuFlowError, ValueError):
+    """A file exists but is corrupt, truncated or not in the expected format."""
+
+
+class CheckpointError(NeuFlowError, ValueError):
+    """A checkpoint file is not a NeuFlow v1 checkpoint, or does not match the model."""
+
+
+class MissingFileError(NeuFlowError, FileNotFoundError):
+    """A file or directory that was expected is not there."""

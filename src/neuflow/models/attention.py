@@ -1,0 +1,103 @@
+"""Cross-attention between the two images and flow self-attention (paper Sec. III-B, III-C).
+
+Both use one attention head over all 1/16 tokens, computed with
+``F.scaled_dot_product_attention`` (scale 1/sqrt(d)).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from torch import Tensor
+
+
+def _tokens(x: Tensor) -> Tensor:
+    """``[B, C, h, w] -> [B, h*w, C]`` (row-major)."""
+    return x.flatten(2).transpose(1, 2)
+
+
+def _unflatten(tokens: Tensor, h: int, w: int) -> Tensor:
+    """``[B, h*w, C] -> [B, C, h, w]``."""
+    return tokens.transpose(1, 2).reshape(tokens.shape[0], tokens.shape[2], h, w)
+
+
+class TransformerLayer(nn.Module):
+    """Single-head attention from ``source`` to ``target`` with a post-normed message.
+
+    ``source + norm2(mlp([source, norm1(merge(attn(source, target)))]))``
+
+    Shape:
+        source, target ``[B, N, d]`` -> ``[B, N, d]``
+    """
+
+    def __init__(self, dim: int, *, ffn_expansion: int = 1) -> None:
+        super().__init__()
+        self.q_proj = nn.Linear(dim, dim)
+        self.k_proj = nn.Linear(dim, dim)
+        self.v_proj = nn.Linear(dim, dim)
+        self.merge = nn.Linear(dim, dim)
+        self.norm1 = nn.LayerNorm(dim)
+        hidden = 2 * dim * ffn_expansion  # the FFN sees [source, message]
+        self.mlp = nn.Sequential(nn.Linear(2 * dim, hidden, bias=False), nn.GELU(),
+                                 nn.Linear(hidden, dim, bias=False))
+        self.norm2 = nn.LayerNorm(dim)
+
+    def forward(self, source: Tensor, target: Tensor) -> Tensor:
+        q, k, v = self.q_proj(source), self.k_proj(target), self.v_proj(target)
+        message = F.scaled_dot_product_attention(q, k, v)  # [B, N, d]
+        message = self.norm1(self.merge(message))
+        message = self.norm2(self.mlp(torch.cat((source, message), dim=-1)))
+        return source + message
+
+
+class CrossAttention(nn.Module):
+    """Bidirectional cross-attention with shared weights.
+
+    At every layer image 0 attends to image 1 and image 1 to image 0, both using
+    the other image's features from the previous layer; a final LayerNorm closes
+    the stack.
+
+    Shape:
+        f0, f1 ``[B, d, h, w]`` -> ``([B, d, h, w], [B, d, h, w])``
+    """
+
+    def __init__(self, dim: int, *, num_layers: int = 2, ffn_expansion: int = 1) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(TransformerLayer(dim, ffn_expansion=ffn_expansion)
+                                    for _ in range(num_layers))
+        self.norm = nn.LayerNorm(dim, eps=1e-6)
+
+    def forward(self, f0: Tensor, f1: Tensor) -> tuple[Tensor, Tensor]:
+        b, _, h, w = f0.shape
+        source = torch.cat((_tokens(f0), _tokens(f1)), dim=0)  # [2B, h*w, d]: (f0; f1)
+        target = torch.cat((_tokens(f1), _tokens(f0)), dim=0)  # [2B, h*w, d]: (f1; f0)
+        for layer in self.layers:
+            source = layer(source, target)
+            target = torch.cat(source.chunk(2, dim=0)[::-1], dim=0)
+        out0, out1 = self.norm(source).chunk(2, dim=0)
+        return _unflatten(out0, h, w), _unflatten(out1, h, w)
+
+
+class FlowAttention(nn.Module):
+    """Flow self-attention: each pixel's flow becomes an attention-weighted average
+    of the flows of similar pixels of image 0, which fills occluded regions.
+
+    The result replaces the input flow (no residual, no value projection). It is
+    computed in float32 because the values are pixel displacements.
+
+    Shape:
+        feature ``[B, d, h, w]``, flow ``[B, 2, h, w]`` -> ``[B, 2, h, w]``
+    """
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.q_proj = nn.Linear(dim, dim)
+        self.k_proj = nn.Linear(dim, dim)
+
+    def forward(self, feature: Tensor, flow: Tensor) -> Tensor:
+        _, _, h, w = feature.shape
+        tokens = _tokens(feature)  # [B, h*w, d]
+        q, k = self.q_proj(tokens).float(), self.k_proj(tokens).float()
+        out = F.scaled_dot_product_attention(q, k, _tokens(flow.float()))  # [B, h*w, 2]
+        return _unflatten(out, h, w)

@@ -1,0 +1,201 @@
+"""NeuFlow v1 (Zhang, Jiang and Singh, 2024): global matching at 1/16, local refinement at 1/8,
+convex upsampling to full resolution."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from torch import Tensor
+
+from .._checks import check_image_pair
+from ..errors import InputError
+from .attention import CrossAttention, FlowAttention
+from .backbone import Backbone, ConvBlock
+from .geometry import bilinear_warp
+from .matching import global_correlation_softmax
+from .padding import Padding, PadMode
+from .refine import Refine
+from .upsample import ConvexUpsampler
+
+Output = Literal["full", "s8", "both"]
+
+_IMAGENET_MEAN = (0.485, 0.456, 0.406)
+_IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+@dataclass
+class FrameFeatures:
+    """What the model computes from one frame alone; reusable across pairs (stream mode).
+
+    Attributes:
+        s8: backbone features with coordinate channels, ``[B, C+2, H/8, W/8]`` (padded H, W).
+        s16: backbone features with coordinate channels, ``[B, C+2, H/16, W/16]``.
+        context: features for the convex upsampler, ``[B, C, H/8, W/8]``, or None if not computed.
+        padding: how the frame was padded to a multiple of 16.
+    """
+
+    s8: Tensor
+    s16: Tensor
+    context: Tensor | None
+    padding: Padding
+
+
+class NeuFlow(nn.Module):
+    """NeuFlow v1 optical flow network (3,847,042 parameters with the default dimensions).
+
+    The state dict has exactly the keys and shapes of the official implementation,
+    so official checkpoints load with ``strict=True`` (see :func:`neuflow.load_checkpoint`).
+
+    Args:
+        feature_dim: backbone feature width (90 in v1); the attention width is ``feature_dim + 2``.
+        num_attention_layers: cross-attention layers at 1/16.
+        ffn_expansion: FFN hidden width multiplier of each attention layer.
+        refine_radius: local correlation radius at 1/8 (3 gives 7x7).
+        refine_width: width of the refinement CNN.
+        refine_layers: number of width-to-width layers of the refinement CNN.
+        upsample_factor: 1/8 -> full resolution factor of the convex upsampler.
+
+    Shape:
+        img0, img1: ``[B, 3, H, W]``, float RGB with values 0..255, any H, W >= 32.
+        output: a list of flows ``[B, 2, H, W]`` in pixels, channel 0 = x (u), 1 = y (v);
+        see :meth:`forward`.
+
+    Example:
+        >>> model = NeuFlow().eval()
+        >>> img0 = torch.rand(1, 3, 100, 130) * 255
+        >>> with torch.inference_mode():
+        ...     flow = model(img0, img0)[-1]
+        >>> flow.shape
+        torch.Size([1, 2, 100, 130])
+    """
+
+    def __init__(self, *, feature_dim: int = 90, num_attention_layers: int = 2, ffn_expansion: int = 1,
+                 refine_radius: int = 3, refine_width: int = 96, refine_layers: int = 6,
+                 upsample_factor: int = 8) -> None:
+        super().__init__()
+        token_dim = feature_dim + 2  # + (y, x) coordinate channels
+        self.backbone = Backbone(feature_dim=feature_dim)
+        self.cross_attn_s16 = CrossAttention(token_dim, num_layers=num_attention_layers,
+                                             ffn_expansion=ffn_expansion)
+        self.flow_attn_s16 = FlowAttention(token_dim)
+        self.merge_s8 = nn.Sequential(
+            nn.Conv2d(2 * token_dim, 2 * feature_dim, 3, padding=1, bias=False),
+            nn.GELU(),
+            nn.Conv2d(2 * feature_dim, feature_dim, 3, padding=1, bias=False),
+        )
+        self.refine_s8 = Refine(feature_dim=feature_dim, radius=refine_radius, width=refine_width,
+                                num_layers=refine_layers)
+        self.conv_s8 = ConvBlock(3, feature_dim, kernel_size=8, stride=8, padding=0)
+        self.upsample_s1 = ConvexUpsampler(feature_dim=feature_dim, factor=upsample_factor)
+        self.register_buffer("mean", torch.tensor(_IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(_IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self._init_weights()
+
+    def _init_weights(self) -> None:
+        for p in self.parameters():
+            if p.dim() > 1:
+                nn.init.xavier_uniform_(p)
+
+    # ------------------------------------------------------------------ parts
+
+    def _prepare(self, img: Tensor, padding: Padding) -> Tensor:
+        """Pad, cast to the weights' dtype and normalise with the ImageNet statistics."""
+        weight = self.conv_s8.conv1.weight
+        if img.device != weight.device:
+            raise InputError(f"images are on {img.device} but the model is on {weight.device}; "
+                             f"move them with .to({str(weight.device)!r})")
+        img = padding.pad(img.to(weight.dtype))
+        return (img / 255.0 - self.mean.to(img.dtype)) / self.std.to(img.dtype)
+
+    def encode(self, img: Tensor, *, padding: PadMode = "sintel", context: bool = True) -> FrameFeatures:
+        """Run the per-frame part of the network (backbone, and the upsampler's context features).
+
+        Args:
+            img: ``[B, 3, H, W]`` float RGB 0..255.
+            padding: "sintel" (even split) or "kitti" (bottom) replicate padding to a multiple of 16.
+            context: also compute the convex upsampler's features (needed when this frame is image 0
+                of a pair whose full-resolution flow is wanted).
+        """
+        check_image_pair(img, img)
+        pad = Padding.for_size(img.shape[-2], img.shape[-1], mode=padding)
+        x = self._prepare(img, pad)
+        s8, s16 = self.backbone(x)
+        return FrameFeatures(s8=s8, s16=s16, context=self.conv_s8(x) if context else None, padding=pad)
+
+    def decode(self, frame0: FrameFeatures, frame1: FrameFeatures, *, output: Output = "full") -> list[Tensor]:
+        """Flow from the features of two frames; see :meth:`forward` for ``output``."""
+        if output not in ("full", "s8", "both"):
+            raise InputError(f"output must be 'full', 's8' or 'both', got {output!r}")
+        if frame0.s8.shape != frame1.s8.shape or frame0.padding != frame1.padding:
+            raise InputError(f"the two frames have different sizes: features {list(frame0.s8.shape)} "
+                             f"and {list(frame1.s8.shape)}")
+
+        # 1/16: cross-attend -> global match -> propagate by flow self-attention
+        f0_s16, f1_s16 = self.cross_attn_s16(frame0.s16, frame1.s16)
+        flow_s16 = global_correlation_softmax(f0_s16, f1_s16)  # [B, 2, H/16, W/16]
+        flow_s16 = self.flow_attn_s16(f0_s16, flow_s16)
+
+        # 1/8: merge 1/16 into 1/8 features -> warp image 1 -> local correlation + refine
+        f0_s8 = self.merge_s8(torch.cat((frame0.s8, F.interpolate(f0_s16, scale_factor=2.0, mode="nearest")), 1))
+        f1_s8 = self.merge_s8(torch.cat((frame1.s8, F.interpolate(f1_s16, scale_factor=2.0, mode="nearest")), 1))
+        flow_s8 = F.interpolate(flow_s16, scale_factor=2.0, mode="nearest") * 2  # [B, 2, H/8, W/8]
+        warped = bilinear_warp(f1_s8, flow_s8)
+        flow_s8 = flow_s8 + self.refine_s8(f0_s8, warped, flow_s8).float()
+
+        if output == "s8":
+            return [flow_s8]
+        pad = frame0.padding
+        flows: list[Tensor] = []
+        if self.training:
+            factor = self.upsample_s1.factor
+            flows.append(pad.crop(factor * F.interpolate(flow_s8, scale_factor=float(factor), mode="bilinear",
+                                                         align_corners=True)))
+        if frame0.context is None:
+            raise InputError("frame0 was encoded with context=False; its full-resolution flow needs context=True")
+        # full resolution: convex upsampling guided by image-0 features
+        flows.append(pad.crop(self.upsample_s1(frame0.context, flow_s8)))
+        return [flow_s8, *flows] if output == "both" else flows
+
+    # ---------------------------------------------------------------- forward
+
+    def forward(self, img0: Tensor, img1: Tensor, *, output: Output = "full",
+                padding: PadMode = "sintel") -> list[Tensor]:
+        """Optical flow from ``img0`` to ``img1``.
+
+        Args:
+            img0, img1: ``[B, 3, H, W]`` float RGB with values 0..255, any ``H, W >= 32``.
+                Sides that are not multiples of 16 are replicate-padded inside and the flow is
+                cropped back.
+            output: ``"full"`` returns what the official model returns: in eval mode
+                ``[flow]``, in train mode ``[bilinear-upsampled 1/8 flow, convex-upsampled flow]``,
+                each ``[B, 2, H, W]`` in pixels. ``"s8"`` returns ``[flow_s8]`` only, the refined
+                1/8-resolution flow ``[B, 2, H'/8, W'/8]`` on the grid of the padded input
+                (``H'``, ``W'`` = H, W rounded up to a multiple of 16), in units of 1/8-resolution
+                pixels (multiply by 8 for full-resolution pixels); it skips the upsampler.
+                ``"both"`` returns ``[flow_s8, *full]``.
+            padding: ``"sintel"`` (split evenly, odd pixel bottom/right) or ``"kitti"`` (all height
+                padding at the bottom).
+
+        Returns:
+            list of flows; the last one is the finest.
+        """
+        check_image_pair(img0, img1)
+        frame0 = self.encode(img0, padding=padding, context=output != "s8")
+        frame1 = self.encode(img1, padding=padding, context=False)
+        return self.decode(frame0, frame1, output=output)
+
+
+def neuflow_v1(**overrides) -> NeuFlow:
+    """NeuFlow v1 with the official dimensions (overrides allowed, e.g. for tests)."""
+    return NeuFlow(**overrides)
+
+
+def neuflow_test(**overrides) -> NeuFlow:
+    """A tiny NeuFlow for fast tests: the same architecture with small widths."""
+    dims = dict(feature_dim=14, refine_width=16, refine_layers=1)
+    dims.update(overrides)
+    return NeuFlow(**dims)
