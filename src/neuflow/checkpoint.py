@@ -145,7 +145,7 @@ def save_weights(path: str | os.PathLike, model: NeuFlow, *, model_config: Mappi
     ``meta`` must hold only plain Python values (str, numbers, lists, dicts).
     """
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
-    obj = {"format": FORMAT, "version": 1, "model": state, "model_config": dict(model_config or {}),
+    obj = {"format": FORMAT, "version": 1, "model": state, "model_config": dict(model.config if model_config is None else model_config),
            "meta": dict(meta or {})}
     buffer = io.BytesIO()
     torch.save(obj, buffer)

@@ -77,6 +77,10 @@ class NeuFlow(nn.Module):
                  refine_radius: int = 3, refine_width: int = 96, refine_layers: int = 6,
                  upsample_factor: int = 8) -> None:
         super().__init__()
+        #: Constructor arguments; saved in checkpoints so that any variant can be rebuilt.
+        self.config = dict(feature_dim=feature_dim, num_attention_layers=num_attention_layers,
+                           ffn_expansion=ffn_expansion, refine_radius=refine_radius, refine_width=refine_width,
+                           refine_layers=refine_layers, upsample_factor=upsample_factor)
         token_dim = feature_dim + 2  # + (y, x) coordinate channels
         self.backbone = Backbone(feature_dim=feature_dim)
         self.cross_attn_s16 = CrossAttention(token_dim, num_layers=num_attention_layers,
@@ -121,6 +125,9 @@ class NeuFlow(nn.Module):
                 of a pair whose full-resolution flow is wanted).
         """
         check_image_pair(img, img)
+        return self._encode(img, padding=padding, context=context)
+
+    def _encode(self, img: Tensor, *, padding: PadMode, context: bool) -> FrameFeatures:
         pad = Padding.for_size(img.shape[-2], img.shape[-1], mode=padding)
         x = self._prepare(img, pad)
         s8, s16 = self.backbone(x)
@@ -184,8 +191,8 @@ class NeuFlow(nn.Module):
             list of flows; the last one is the finest.
         """
         check_image_pair(img0, img1)
-        frame0 = self.encode(img0, padding=padding, context=output != "s8")
-        frame1 = self.encode(img1, padding=padding, context=False)
+        frame0 = self._encode(img0, padding=padding, context=output != "s8")
+        frame1 = self._encode(img1, padding=padding, context=False)
         return self.decode(frame0, frame1, output=output)
 
 

@@ -1,0 +1,111 @@
+"""Loading official and project checkpoints, and refusing everything else clearly."""
+
+from __future__ import annotations
+
+import pickle
+
+import pytest
+import torch
+
+import neuflow
+from neuflow.checkpoint import load_model, read_checkpoint, save_weights
+from reference import formula_state_dict
+
+
+def _same_weights(a: torch.nn.Module, b: dict) -> bool:
+    return all(torch.equal(v, b[k]) for k, v in a.state_dict().items())
+
+
+def test_official_container_loads(tmp_path):
+    state = formula_state_dict(1)
+    path = tmp_path / "neuflow_things.pth"
+    torch.save({"model": state}, path)
+    model = load_model(path)
+    assert not model.training and _same_weights(model, state)
+
+
+def test_bare_and_ddp_prefixed_state_dicts_load(tmp_path):
+    state = formula_state_dict(1)
+    torch.save(state, tmp_path / "bare.pth")
+    torch.save({"model": {f"module.{k}": v for k, v in state.items()}}, tmp_path / "ddp.pth")
+    assert _same_weights(load_model(tmp_path / "bare.pth"), state)
+    assert _same_weights(load_model(tmp_path / "ddp.pth"), state)
+
+
+def test_project_format_round_trip_rebuilds_variant(tmp_path):
+    model = neuflow.neuflow_test()
+    save_weights(tmp_path / "tiny.pt", model, meta={"data": "unit test"})
+    ckpt = read_checkpoint(tmp_path / "tiny.pt")
+    assert ckpt["format"] == "neuflow" and ckpt["meta"] == {"data": "unit test"}
+    loaded = load_model(tmp_path / "tiny.pt")
+    assert loaded.config == model.config and _same_weights(loaded, model.state_dict())
+    assert not list(tmp_path.glob(".*tmp*"))  # no temporary file left behind
+
+
+def test_missing_file():
+    with pytest.raises(neuflow.MissingFileError, match="checkpoint not found: .*nope.pth"):
+        load_model("nope.pth")
+
+
+def test_corrupt_file(tmp_path):
+    path = tmp_path / "broken.pth"
+    path.write_bytes(b"this is not a checkpoint")
+    with pytest.raises(neuflow.CheckpointError, match="broken.pth is not a readable PyTorch checkpoint"):
+        load_model(path)
+
+
+def test_truncated_file(tmp_path):
+    path = tmp_path / "cut.pth"
+    torch.save({"model": formula_state_dict(1)}, path)
+    path.write_bytes(path.read_bytes()[:5000])
+    with pytest.raises(neuflow.CheckpointError, match="not a readable PyTorch checkpoint"):
+        load_model(path)
+
+
+class _Payload:
+    def __reduce__(self):
+        return (print, ("code ran",))
+
+
+def test_pickled_code_is_not_executed(tmp_path, capsys):
+    path = tmp_path / "evil.pth"
+    with open(path, "wb") as fh:
+        pickle.dump({"model": _Payload()}, fh)
+    with pytest.raises(neuflow.CheckpointError, match="not a readable PyTorch checkpoint"):
+        load_model(path)
+    assert "code ran" not in capsys.readouterr().out
+
+
+def test_foreign_state_dict_is_summarised(tmp_path):
+    foreign = torch.nn.Sequential(torch.nn.Conv2d(3, 8, 3), torch.nn.Linear(4, 4)).state_dict()
+    path = tmp_path / "resnet.pth"
+    torch.save(foreign, path)
+    with pytest.raises(neuflow.CheckpointError) as info:
+        load_model(path)
+    message = str(info.value)
+    assert "does not match the NeuFlow v1 architecture" in message
+    assert "107 missing keys" in message and "4 unexpected keys (0.weight" in message
+
+
+def test_shape_mismatch_is_named(tmp_path):
+    state = formula_state_dict(1)
+    state["upsample_s1.conv3.weight"] = torch.zeros(10, 512, 1, 1)
+    path = tmp_path / "wrong.pth"
+    torch.save({"model": state}, path)
+    with pytest.raises(neuflow.CheckpointError,
+                       match=r"1 shape mismatches \(upsample_s1.conv3.weight: file \[10, 512, 1, 1\] vs model"):
+        load_model(path)
+
+
+def test_not_a_dict(tmp_path):
+    path = tmp_path / "list.pth"
+    torch.save([torch.zeros(1)], path)
+    with pytest.raises(neuflow.CheckpointError, match="holds a list, expected a dict"):
+        load_model(path)
+
+
+def test_dict_without_state(tmp_path):
+    path = tmp_path / "meta.pth"
+    torch.save({"epoch": 3, "lr": 0.1}, path)
+    with pytest.raises(neuflow.CheckpointError, match="has no state dict.*found keys: epoch, lr"):
+        load_model(path)
