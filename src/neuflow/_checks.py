@@ -34,5 +34,7 @@ def check_image_pair(img0: object, img1: object, *, min_side: int = MIN_SIDE) ->
     if h < min_side or w < min_side:
         raise InputError(f"images must be at least {min_side}x{min_side} pixels (H x W), got {h}x{w}")
     for name, img in (("img0", img0), ("img1", img1)):
-        if not bool(torch.isfinite(img).all()):
+        # One reduction instead of an elementwise test: NaN and inf propagate into the sum
+        # (pixel values 0..255 cannot overflow it).
+        if not bool(torch.isfinite(img.sum(dtype=torch.float32))):
             raise InputError(f"{name} contains NaN or infinite values")

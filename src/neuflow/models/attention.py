@@ -1,7 +1,6 @@
 """Cross-attention between the two images and flow self-attention (paper Sec. III-B, III-C).
 
-Both use one attention head over all 1/16 tokens, computed with
-``F.scaled_dot_product_attention`` (scale 1/sqrt(d)).
+Both use one attention head over all 1/16 tokens (scale 1/sqrt(d)).
 """
 
 from __future__ import annotations
@@ -10,6 +9,23 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
+
+
+def attention(q: Tensor, k: Tensor, v: Tensor) -> Tensor:
+    """Single-head ``softmax(q k^T / sqrt(d)) v``.
+
+    Called with a head dimension so that PyTorch can pick its fused (flash) kernels; a value
+    narrower than the queries (a flow, a pixel grid) is zero-padded to their width for the same
+    reason, and the padding is dropped from the result.
+
+    Shape:
+        q ``[B, N, d]``, k ``[B, M, d]``, v ``[B, M, e]`` with ``e <= d`` -> ``[B, N, e]``
+    """
+    e = v.shape[-1]
+    if e < q.shape[-1]:
+        v = F.pad(v, (0, q.shape[-1] - e))
+    out = F.scaled_dot_product_attention(q.unsqueeze(1), k.unsqueeze(1), v.unsqueeze(1))  # [B, 1, N, d]
+    return out[:, 0, :, :e]
 
 
 def _tokens(x: Tensor) -> Tensor:
@@ -45,7 +61,7 @@ class TransformerLayer(nn.Module):
 
     def forward(self, source: Tensor, target: Tensor) -> Tensor:
         q, k, v = self.q_proj(source), self.k_proj(target), self.v_proj(target)
-        message = F.scaled_dot_product_attention(q, k, v)  # [B, N, d]
+        message = attention(q, k, v)  # [B, N, d]
         message = self.norm1(self.merge(message))
         message = self.norm2(self.mlp(torch.cat((source, message), dim=-1)))
         return source + message
@@ -99,5 +115,5 @@ class FlowAttention(nn.Module):
         _, _, h, w = feature.shape
         tokens = _tokens(feature)  # [B, h*w, d]
         q, k = self.q_proj(tokens).float(), self.k_proj(tokens).float()
-        out = F.scaled_dot_product_attention(q, k, _tokens(flow.float()))  # [B, h*w, 2]
+        out = attention(q, k, _tokens(flow.float()))  # [B, h*w, 2]
         return _unflatten(out, h, w)

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import torch.nn.functional as F
 from torch import Tensor
 
+from .attention import attention
 from .geometry import coords_grid
 
 
@@ -27,5 +27,5 @@ def global_correlation_softmax(feat0: Tensor, feat1: Tensor) -> Tensor:
     q = feat0.float().flatten(2).transpose(1, 2)  # [B, h*w, C]
     k = feat1.float().flatten(2).transpose(1, 2)  # [B, h*w, C]
     v = grid.flatten(2).transpose(1, 2)  # [B, h*w, 2]
-    match = F.scaled_dot_product_attention(q, k, v)  # [B, h*w, 2]
+    match = attention(q, k, v)  # [B, h*w, 2]
     return match.transpose(1, 2).reshape(b, 2, h, w) - grid

@@ -191,8 +191,20 @@ class NeuFlow(nn.Module):
             list of flows; the last one is the finest.
         """
         check_image_pair(img0, img1)
-        frame0 = self._encode(img0, padding=padding, context=output != "s8")
-        frame1 = self._encode(img1, padding=padding, context=False)
+        if self.training:
+            # The official model runs the backbone on each image separately, so that BatchNorm's
+            # batch statistics are computed per image set; keep that in training.
+            frame0 = self._encode(img0, padding=padding, context=output != "s8")
+            frame1 = self._encode(img1, padding=padding, context=False)
+        else:
+            # In eval mode BatchNorm uses running statistics, so one backbone call on both images
+            # gives the same result with larger, faster convolutions.
+            both = self._encode(torch.cat((img0, img1)), padding=padding, context=False)
+            s8_0, s8_1 = both.s8.chunk(2)
+            s16_0, s16_1 = both.s16.chunk(2)
+            context = self.conv_s8(self._prepare(img0, both.padding)) if output != "s8" else None
+            frame0 = FrameFeatures(s8_0, s16_0, context, both.padding)
+            frame1 = FrameFeatures(s8_1, s16_1, None, both.padding)
         return self.decode(frame0, frame1, output=output)
 
 

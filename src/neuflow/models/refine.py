@@ -14,6 +14,11 @@ def local_correlation(feat0: Tensor, feat1: Tensor, radius: int = 3) -> Tensor:
     ``corr[(dy + r) * (2r + 1) + (dx + r), y, x] = sum_c feat0[c, y, x] * feat1[c, y + dy, x + dx]``,
     zero outside the map; no normalisation (as the official model).
 
+    Computed as batched matrix products: for each row offset ``dy``, the pixels of a tile of
+    ``T`` columns are multiplied with the ``T + 2r`` columns of ``feat1`` around them, and the
+    ``2r + 1`` diagonals of each product are kept. This gives the same numbers as 49 shifted
+    elementwise products (``local_correlation_reference``) at a fraction of the memory traffic.
+
     Shape:
         feat0, feat1 ``[B, C, H, W]`` -> ``[B, (2r+1)^2, H, W]``
 
@@ -22,6 +27,35 @@ def local_correlation(feat0: Tensor, feat1: Tensor, radius: int = 3) -> Tensor:
         >>> local_correlation(f, f).shape
         torch.Size([1, 49, 6, 6])
     """
+    b, c, h, w = feat0.shape
+    k = 2 * radius + 1
+    tile = min(w, _CORR_TILE)
+    n_tiles = -(-w // tile)
+    wt = n_tiles * tile  # width rounded up to whole tiles
+    queries = F.pad(feat0.permute(0, 2, 3, 1), (0, 0, 0, wt - w))  # [B, H, Wt, C]
+    queries = queries.reshape(b * h * n_tiles, tile, c)  # [B*H*nT, T, C]
+    padded = F.pad(feat1, (radius, radius + wt - w, radius, radius))  # [B, C, H + 2r, Wt + 2r]
+    rows_out = []
+    for dy in range(k):
+        rows = padded[:, :, dy:dy + h].permute(0, 2, 1, 3)  # [B, H, C, Wt + 2r]
+        windows = rows.unfold(3, tile + 2 * radius, tile)  # [B, H, C, nT, T + 2r]
+        windows = windows.permute(0, 1, 3, 2, 4).reshape(b * h * n_tiles, c, tile + 2 * radius)
+        prod = torch.bmm(queries, windows)  # [B*H*nT, T, T + 2r]
+        # pixel t of a tile meets offsets dx = -r..r at columns t .. t + 2r: the k diagonals
+        diag = prod.as_strided((prod.shape[0], tile, k), (prod.stride(0), prod.stride(1) + prod.stride(2),
+                                                           prod.stride(2)))  # [B*H*nT, T, k]
+        rows_out.append(diag.reshape(b, h, wt, k)[:, :, :w])
+    corr = torch.stack(rows_out, dim=3)  # [B, H, W, k (dy), k (dx)]
+    return corr.reshape(b, h, w, k * k).permute(0, 3, 1, 2)
+
+
+#: Column tile of :func:`local_correlation`: wider tiles waste more products, narrower ones
+#: make smaller matrix products.
+_CORR_TILE = 32
+
+
+def local_correlation_reference(feat0: Tensor, feat1: Tensor, radius: int = 3) -> Tensor:
+    """:func:`local_correlation` written directly, as 49 shifted products summed over channels."""
     _, _, h, w = feat0.shape
     k = 2 * radius + 1
     padded = F.pad(feat1, (radius, radius, radius, radius))  # [B, C, H + 2r, W + 2r]
