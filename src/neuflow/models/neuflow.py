@@ -107,13 +107,16 @@ class NeuFlow(nn.Module):
     # ------------------------------------------------------------------ parts
 
     def _prepare(self, img: Tensor, padding: Padding) -> Tensor:
-        """Pad, cast to the weights' dtype and normalise with the ImageNet statistics."""
+        """Pad, normalise with the ImageNet statistics (in float32) and cast to the weights' dtype."""
         weight = self.conv_s8.conv1.weight
         if img.device != weight.device:
             raise InputError(f"images are on {img.device} but the model is on {weight.device}; "
                              f"move them with .to({str(weight.device)!r})")
-        img = padding.pad(img.to(weight.dtype))
-        return (img / 255.0 - self.mean.to(img.dtype)) / self.std.to(img.dtype)
+        img = padding.pad(img.float())
+        x = ((img / 255.0 - self.mean.float()) / self.std.float()).to(weight.dtype)
+        if weight.is_contiguous(memory_format=torch.channels_last) and not weight.is_contiguous():
+            x = x.contiguous(memory_format=torch.channels_last)  # match a channels-last model
+        return x
 
     def encode(self, img: Tensor, *, padding: PadMode = "sintel", context: bool = True) -> FrameFeatures:
         """Run the per-frame part of the network (backbone, and the upsampler's context features).
