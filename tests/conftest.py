@@ -9,5 +9,5 @@ sys.path.insert(0, str(Path(__file__).parent))  # the tests' own helper modules 
 
 @pytest.fixture(autouse=True)
 def _threads():
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)  # tests use tiny inputs: one thread has the least overhead
     torch.manual_seed(0)

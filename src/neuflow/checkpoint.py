@@ -121,7 +121,8 @@ def load_model(weights: str | os.PathLike | None = None, *, device: str | torch.
     if weights is None:
         path = default_weights_path()
         if path is None:
-            raise MissingFileError("this install has no bundled default weights; pass a checkpoint path")
+            raise MissingFileError("this install has no bundled default weights; pass a checkpoint path "
+                                   "(--weights PATH on the command line)")
         weights = path
     ckpt = read_checkpoint(weights)
     config = ckpt.get("model_config") or {}

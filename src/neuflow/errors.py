@@ -27,3 +27,7 @@ class CheckpointError(NeuFlowError, ValueError):
 
 class MissingFileError(NeuFlowError, FileNotFoundError):
     """A file or directory that was expected is not there."""
+
+
+class ExportError(NeuFlowError, RuntimeError):
+    """A model could not be exported, or the exported file does not reproduce the PyTorch model."""

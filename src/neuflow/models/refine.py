@@ -27,6 +27,9 @@ def local_correlation(feat0: Tensor, feat1: Tensor, radius: int = 3) -> Tensor:
         >>> local_correlation(f, f).shape
         torch.Size([1, 49, 6, 6])
     """
+    if torch.onnx.is_in_onnx_export():
+        # ONNX has no strided views (unfold / as_strided): export the direct form
+        return local_correlation_reference(feat0, feat1, radius)
     b, c, h, w = feat0.shape
     k = 2 * radius + 1
     tile = min(w, _CORR_TILE)

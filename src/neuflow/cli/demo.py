@@ -1,0 +1,30 @@
+"""``neuflow demo``: run the model on the bundled real image pair and write one picture."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "demo", help="run NeuFlow on the bundled image pair and write one picture",
+        description="Estimate the flow between the two bundled frames (Middlebury Motorcycle, left -> right "
+                    "view) with the bundled default weights and write one picture: both frames, the "
+                    "colour-coded flow, and the warping error next to the error without warping.")
+    parser.add_argument("-o", "--output", default="demo.png", help="picture to write (default: demo.png)")
+    parser.add_argument("--weights", default=None,
+                        help="checkpoint to use instead of the bundled default weights")
+    parser.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
+    parser.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from ..infer import run_demo
+
+    result = run_demo(args.output, weights=args.weights, device=args.device)
+    if result.notice:
+        print(f"notice: {result.notice}")
+    if result.epe is not None:
+        print(f"EPE against the bundled ground truth: {result.epe:.3f} px")
+    print(f"wrote {result.path}")
+    return 0

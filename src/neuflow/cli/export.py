@@ -1,0 +1,39 @@
+"""``neuflow export onnx``: write an ONNX file that has been checked against PyTorch."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("export", help="export the network (ONNX)",
+                                   description="Export NeuFlow for other runtimes.")
+    targets = parser.add_subparsers(dest="target", metavar="TARGET")
+    targets.required = True
+    onnx = targets.add_parser(
+        "onnx", help="ONNX file with inputs img0, img1 [B, 3, H, W] and output flow [B, 2, H, W]",
+        description="Export to ONNX, run onnx.checker, and compare ONNX Runtime with PyTorch on the bundled real "
+                    "pair (fails above 1e-3 px). For TensorRT: trtexec --onnx=FILE --fp16 --saveEngine=FILE.engine")
+    onnx.add_argument("-o", "--output", required=True, help="the .onnx file to write")
+    onnx.add_argument("--weights", default=None, help="checkpoint (default: the bundled weights)")
+    onnx.add_argument("--height", type=int, required=True, help="input height (static) / check height (dynamic)")
+    onnx.add_argument("--width", type=int, required=True, help="input width (static) / check width (dynamic)")
+    onnx.add_argument("--dynamic", action="store_true", help="symbolic batch, height and width")
+    onnx.add_argument("--opset", type=int, default=17, help="ONNX opset, >= 16 (default 17)")
+    onnx.add_argument("--padding", choices=("sintel", "kitti"), default="sintel")
+    onnx.add_argument("--no-check", action="store_true", help="skip the checker and the ONNX Runtime comparison")
+    onnx.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from ..checkpoint import load_model
+    from ..export import export_onnx
+
+    model = load_model(args.weights)
+    report = export_onnx(model, args.output, height=args.height, width=args.width, dynamic=args.dynamic,
+                         opset=args.opset, padding=args.padding, check=not args.no_check)
+    if report.max_abs_diff is not None:
+        sizes = ", ".join(f"{h}x{w}" for h, w in report.sizes)
+        print(f"checked: ONNX Runtime vs PyTorch max |diff| {report.max_abs_diff:.2e} px at {sizes}")
+    print(f"wrote {report.path}")
+    return 0

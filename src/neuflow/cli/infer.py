@@ -1,0 +1,79 @@
+"""``neuflow infer``: optical flow of image pairs, frame folders, videos and cameras."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from pathlib import Path
+
+from ..infer import OUTPUT_FORMATS
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "infer", help="estimate flow for two images, a folder/glob of frames, a video or a camera",
+        description="Estimate the optical flow between consecutive frames and write it. INPUT is two images; "
+                    "a folder or a glob of frames (natural sort); a list of frames; a video file; or a camera "
+                    "index such as 0. Each pair's outputs are named after its first frame.")
+    parser.add_argument("inputs", nargs="+", metavar="INPUT")
+    parser.add_argument("-o", "--output", required=True, type=Path, help="output folder (created if needed)")
+    parser.add_argument("-f", "--format", dest="formats", nargs="+", default=["flo"], choices=OUTPUT_FORMATS,
+                        help="outputs: flo (Middlebury), kitti (16-bit PNG), npy, color (PNG), mp4 (frame | flow "
+                             "video); default: flo")
+    backend = parser.add_argument_group("model")
+    backend.add_argument("--weights", default=None,
+                         help="checkpoint: official .pth or project file (default: the bundled weights)")
+    backend.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
+    backend.add_argument("--onnx", default=None, help="ONNX file for --backend onnxruntime (neuflow export onnx)")
+    backend.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
+    backend.add_argument("--precision", choices=("fp32", "bf16", "fp16", "auto"), default="fp32",
+                         help="fp32 (default), bf16, fp16 (CUDA), or auto: the fastest for the device")
+    backend.add_argument("--flow-output", choices=("full", "s8"), default="full",
+                         help="full: convex upsampling (default); s8: the 1/8 flow upsampled bilinearly (faster)")
+    backend.add_argument("--padding", choices=("sintel", "kitti"), default="sintel")
+    backend.add_argument("--batch-size", type=int, default=1, help="frame pairs per network call")
+    size = backend.add_mutually_exclusive_group()
+    size.add_argument("--max-side", type=int, default=None,
+                      help="shrink frames so the longer side is at most this (flow is resized back)")
+    size.add_argument("--scale", type=float, default=None, help="resize frames by this factor (flow resized back)")
+    frames = parser.add_argument_group("frames and outputs")
+    frames.add_argument("--resize-frames", action="store_true",
+                        help="resize frames whose size differs from the first frame instead of stopping")
+    frames.add_argument("--on-bad-frame", choices=("stop", "skip"), default="stop",
+                        help="unreadable frame in a folder or video: stop with an error (default) or skip it")
+    frames.add_argument("--max-frames", type=int, default=None, help="stop after this many frames (cameras)")
+    frames.add_argument("--skip-existing", action="store_true", help="skip pairs whose outputs already exist")
+    frames.add_argument("--max-radius", type=float, default=None,
+                        help="fixed colour-wheel radius in pixels for color/mp4 (default: per image)")
+    frames.add_argument("--arrows", action="store_true", help="draw arrows on the colour images")
+    frames.add_argument("--fps", type=float, default=None, help="frame rate of the mp4 (default: the video's or 10)")
+    frames.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from ..errors import InputError
+    from ..infer import InferConfig, run_infer
+
+    if (args.backend == "onnxruntime") != (args.onnx is not None):
+        raise InputError("--backend onnxruntime and --onnx FILE go together")
+    config = InferConfig(
+        inputs=tuple(args.inputs), output_dir=args.output, formats=tuple(dict.fromkeys(args.formats)),
+        weights=args.weights, onnx=args.onnx, device=args.device, precision=args.precision,
+        output=args.flow_output, max_side=args.max_side, scale=args.scale, padding=args.padding,
+        batch_size=args.batch_size, max_radius=args.max_radius, arrows=args.arrows,
+        skip_existing=args.skip_existing, resize_frames=args.resize_frames, on_bad_frame=args.on_bad_frame,
+        max_frames=args.max_frames, fps=args.fps, progress=not args.no_progress)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UserWarning)
+        summary = run_infer(config)
+    for warning in caught:
+        print(f"neuflow infer: warning: {warning.message}", file=sys.stderr)
+    line = f"{summary.pairs} flow(s) written to {args.output}"
+    if summary.skipped:
+        line += f", {summary.skipped} pair(s) skipped (outputs exist)"
+    if summary.bad_frames:
+        line += f", {len(summary.bad_frames)} unreadable frame(s) skipped"
+    print(line)
+    return 0

@@ -1,0 +1,249 @@
+"""Flow visualisation: the Middlebury colour wheel (Baker et al. 2011), arrows, a legend, warping.
+
+NumPy and OpenCV only. Images are RGB ``uint8 [H, W, 3]``; flows are ``float [H, W, 2]`` in pixels
+with channel 0 = x (u, right) and channel 1 = y (v, down).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .errors import InputError
+
+# Hues per segment of the Middlebury wheel: red-yellow, yellow-green, green-cyan, cyan-blue,
+# blue-magenta, magenta-red (55 in all), as in Baker et al.'s colorcode.cpp.
+_SEGMENTS = (("RY", 15), ("YG", 6), ("GC", 4), ("CB", 11), ("BM", 13), ("MR", 6))
+
+
+def make_colorwheel() -> np.ndarray:
+    """The 55 hues of the Middlebury colour wheel.
+
+    Returns:
+        ``float64 [55, 3]`` RGB values 0..255; row 0 is pure red (flow pointing right).
+
+    Example:
+        >>> make_colorwheel()[0].tolist()
+        [255.0, 0.0, 0.0]
+    """
+    rows = []
+    for name, n in _SEGMENTS:
+        ramp = 255.0 * np.arange(n) / n  # 0 .. 255 (exclusive)
+        full, zero = np.full(n, 255.0), np.zeros(n)
+        rgb = {"RY": (full, ramp, zero), "YG": (255 - ramp, full, zero), "GC": (zero, full, ramp),
+               "CB": (zero, 255 - ramp, full), "BM": (ramp, zero, full), "MR": (full, zero, 255 - ramp)}[name]
+        rows.append(np.stack(rgb, axis=1))
+    return np.concatenate(rows, axis=0)
+
+
+def _check_flow(flow: object, name: str = "flow") -> np.ndarray:
+    if not isinstance(flow, np.ndarray):
+        raise InputError(f"{name} must be a numpy array [H, W, 2], got {type(flow).__name__}")
+    if flow.ndim != 3 or flow.shape[2] != 2:
+        raise InputError(f"{name} must have shape [H, W, 2], got {list(flow.shape)}")
+    return flow.astype(np.float64, copy=False)
+
+
+def flow_to_color(flow: np.ndarray, *, max_radius: float | None = None) -> np.ndarray:
+    """Colour-code a flow field with the Middlebury wheel.
+
+    Direction sets the hue, magnitude the saturation: zero motion is white, a vector of length
+    ``max_radius`` gets the fully saturated hue, and longer vectors saturate (they keep that
+    colour). Non-finite vectors are drawn black.
+
+    Args:
+        flow: ``[H, W, 2]`` flow in pixels (u, v).
+        max_radius: the magnitude drawn fully saturated. None normalises per image (by the
+            largest finite magnitude, as RAFT's ``flow_viz``); a fixed value makes colours
+            comparable between frames of a video.
+
+    Returns:
+        ``uint8 [H, W, 3]`` RGB image.
+
+    Example:
+        >>> flow_to_color(np.array([[[1.0, 0.0]]], np.float32), max_radius=1.0)[0, 0].tolist()
+        [255, 0, 0]
+    """
+    flow = _check_flow(flow)
+    if max_radius is not None and not (np.isfinite(max_radius) and max_radius > 0):
+        raise InputError(f"max_radius must be a positive number or None, got {max_radius}")
+    finite = np.isfinite(flow).all(axis=2)
+    u = np.where(finite, flow[..., 0], 0.0)
+    v = np.where(finite, flow[..., 1], 0.0)
+    rad = np.hypot(u, v)
+    if max_radius is None:
+        max_radius = max(float(rad.max(initial=0.0)), 1e-6)
+    rad = np.minimum(rad / max_radius, 1.0)
+
+    wheel = make_colorwheel()
+    ncols = wheel.shape[0]
+    angle = np.arctan2(-v, -u) / np.pi  # [-1, 1]; flow to the right -> -1 -> hue 0 (red)
+    fk = (angle + 1.0) / 2.0 * (ncols - 1)
+    k0 = np.floor(fk).astype(np.int64)
+    k1 = (k0 + 1) % ncols
+    f = (fk - k0)[..., None]
+    col = ((1 - f) * wheel[k0] + f * wheel[k1]) / 255.0  # [H, W, 3] hue
+    col = 1.0 - rad[..., None] * (1.0 - col)  # white at zero motion, the hue at max_radius
+    col[~finite] = 0.0
+    return np.clip(np.round(col * 255.0), 0, 255).astype(np.uint8)
+
+
+def color_wheel_legend(size: int = 151, *, max_radius: float | None = None) -> np.ndarray:
+    """An image of the colour wheel, to explain what the colours of :func:`flow_to_color` mean.
+
+    The disc shows the colour of every flow vector up to the wheel's radius (the centre is zero
+    motion; right is +u, down is +v). With ``max_radius`` the radius is labelled in pixels.
+
+    Returns:
+        ``uint8 [size, size, 3]`` RGB image, white outside the disc.
+
+    Example:
+        >>> color_wheel_legend(64).shape
+        (64, 64, 3)
+    """
+    if size < 16:
+        raise InputError(f"legend size must be at least 16 pixels, got {size}")
+    r = (size - 1) / 2.0
+    ys, xs = np.mgrid[0:size, 0:size].astype(np.float64)
+    flow = np.stack(((xs - r) / r, (ys - r) / r), axis=2)  # [size, size, 2], unit radius
+    legend = flow_to_color(flow, max_radius=1.0)
+    legend[np.hypot(flow[..., 0], flow[..., 1]) > 1.0] = 255
+    c = int(round(r))
+    cv2.line(legend, (0, c), (size - 1, c), (80, 80, 80), 1)
+    cv2.line(legend, (c, 0), (c, size - 1), (80, 80, 80), 1)
+    if max_radius is not None:
+        label = f"r={max_radius:g}px"
+        cv2.putText(legend, label, (2, size - 4), cv2.FONT_HERSHEY_SIMPLEX, max(size / 400, 0.3), (0, 0, 0), 1,
+                    cv2.LINE_AA)
+    return legend
+
+
+def draw_arrows(image: np.ndarray, flow: np.ndarray, *, step: int = 16, scale: float = 1.0,
+                color: tuple[int, int, int] = (0, 0, 0), min_length: float = 0.5) -> np.ndarray:
+    """Draw flow vectors as arrows on a copy of ``image`` (e.g. the output of :func:`flow_to_color`).
+
+    Args:
+        image: ``uint8 [H, W, 3]``.
+        flow: ``[H, W, 2]`` flow in pixels.
+        step: grid spacing of the arrows in pixels.
+        scale: arrow length per pixel of flow.
+        color: RGB colour of the arrows.
+        min_length: vectors shorter than this (in pixels, before ``scale``) get no arrow.
+
+    Returns:
+        ``uint8 [H, W, 3]``.
+    """
+    flow = _check_flow(flow)
+    if image.shape[:2] != flow.shape[:2]:
+        raise InputError(f"image {list(image.shape)} and flow {list(flow.shape)} must have the same H, W")
+    if step < 1:
+        raise InputError(f"arrow step must be >= 1 pixel, got {step}")
+    out = np.ascontiguousarray(image, dtype=np.uint8).copy()
+    h, w = flow.shape[:2]
+    for y in range(step // 2, h, step):
+        for x in range(step // 2, w, step):
+            u, v = flow[y, x]
+            if not (np.isfinite(u) and np.isfinite(v)) or np.hypot(u, v) < min_length:
+                continue
+            tip = (int(round(x + scale * u)), int(round(y + scale * v)))
+            cv2.arrowedLine(out, (x, y), tip, color, 1, cv2.LINE_AA, tipLength=0.3)
+    return out
+
+
+def warp_image(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
+    """Backward-warp ``image`` (frame 1) into frame 0: ``out(p) = image(p + flow(p))``, bilinear.
+
+    Pixels that sample outside ``image`` take the nearest border pixel.
+
+    Shape:
+        image ``[H, W, C]``, flow ``[H, W, 2]`` -> ``[H, W, C]`` with the dtype of ``image``.
+    """
+    flow = _check_flow(flow)
+    if image.shape[:2] != flow.shape[:2]:
+        raise InputError(f"image {list(image.shape)} and flow {list(flow.shape)} must have the same H, W")
+    h, w = flow.shape[:2]
+    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    map_x = xs + np.nan_to_num(flow[..., 0]).astype(np.float32)
+    map_y = ys + np.nan_to_num(flow[..., 1]).astype(np.float32)
+    return cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def abs_error_image(a: np.ndarray, b: np.ndarray, *, gain: float = 2.0) -> tuple[np.ndarray, float]:
+    """Mean-over-channels absolute difference of two RGB images, as a grey picture.
+
+    Returns:
+        (``uint8 [H, W, 3]`` grey image of ``gain * |a - b|`` clipped to 255, mean |a - b| in 0..255).
+    """
+    diff = np.abs(a.astype(np.float32) - b.astype(np.float32)).mean(axis=2)
+    grey = np.clip(gain * diff, 0, 255).astype(np.uint8)
+    return np.repeat(grey[..., None], 3, axis=2), float(diff.mean())
+
+
+def _label_bar(label: str, width: int, bar_height: int) -> np.ndarray:
+    """A white ``[bar_height, width, 3]`` strip with ``label`` written in black."""
+    bar = np.full((bar_height, width, 3), 255, np.uint8)
+    cv2.putText(bar, label, (4, int(bar_height * 0.72)), cv2.FONT_HERSHEY_SIMPLEX, bar_height / 36, (0, 0, 0), 1,
+                cv2.LINE_AA)
+    return bar
+
+
+def _tile(image: np.ndarray, label: str, height: int) -> np.ndarray:
+    """Scale ``image`` to ``height`` rows and put a label bar above it."""
+    h, w = image.shape[:2]
+    width = max(1, int(round(w * height / h)))
+    body = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA if height < h else cv2.INTER_LINEAR)
+    return np.concatenate((_label_bar(label, width, max(18, height // 12)), body), axis=0)
+
+
+def demo_figure(img0: np.ndarray, img1: np.ndarray, flow: np.ndarray, *, gt_flow: np.ndarray | None = None,
+                title: str | None = None, height: int = 240) -> np.ndarray:
+    """One labelled picture that shows whether a flow is right.
+
+    Top row: frame 0, frame 1, the colour-coded flow (with a legend in its corner). Bottom row:
+    ``|frame0 - frame1|`` (no motion compensation), ``|frame0 - warp(frame1, flow)|`` (dark where
+    the flow explains the motion), and the ground-truth flow drawn with the same radius if given,
+    else a large colour-wheel legend. Both error images use the same gain.
+
+    Args:
+        img0, img1: ``uint8 [H, W, 3]`` RGB frames.
+        flow: ``[H, W, 2]`` flow from ``img0`` to ``img1`` in pixels.
+        gt_flow: optional ``[H, W, 2]`` ground truth (non-finite where unknown).
+        title: optional line written above the picture.
+        height: height in pixels of each tile.
+
+    Returns:
+        ``uint8 [H', W', 3]`` RGB picture.
+    """
+    flow = _check_flow(flow)
+    if img0.shape != img1.shape or img0.shape[:2] != flow.shape[:2]:
+        raise InputError(f"frames {list(img0.shape)}, {list(img1.shape)} and flow {list(flow.shape)} "
+                         "must have the same H, W")
+    finite = np.isfinite(flow).all(axis=2)
+    radius = max(float(np.hypot(flow[..., 0], flow[..., 1])[finite].max(initial=0.0)), 1e-6)
+    if gt_flow is not None:
+        gt = _check_flow(gt_flow, "gt_flow")
+        gt_ok = np.isfinite(gt).all(axis=2)
+        radius = max(radius, float(np.hypot(gt[..., 0], gt[..., 1])[gt_ok].max(initial=0.0)))
+    color = flow_to_color(flow, max_radius=radius)
+    legend_size = max(16, min(color.shape[:2]) // 4)
+    color[:legend_size, -legend_size:] = color_wheel_legend(legend_size)
+    err_raw, mean_raw = abs_error_image(img0, img1)
+    err_warp, mean_warp = abs_error_image(img0, warp_image(img1, flow))
+    if gt_flow is not None:
+        last = _tile(flow_to_color(gt, max_radius=radius), "ground-truth flow (same colours)", height)
+    else:
+        last = _tile(color_wheel_legend(min(img0.shape[:2]), max_radius=radius), "colour wheel legend", height)
+    top = [_tile(img0, "frame 0", height), _tile(img1, "frame 1", height),
+           _tile(color, f"flow 0->1 (max {radius:.1f} px)", height)]
+    bottom = [_tile(err_raw, f"|frame0 - frame1|  mean {mean_raw:.1f}", height),
+              _tile(err_warp, f"|frame0 - warp(frame1)|  mean {mean_warp:.1f}", height), last]
+    width = max(sum(t.shape[1] for t in top), sum(t.shape[1] for t in bottom))
+
+    def row(tiles: list[np.ndarray]) -> np.ndarray:
+        r = np.concatenate(tiles, axis=1)
+        return np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=255)
+
+    rows = [row(top), row(bottom)]
+    if title:
+        rows.insert(0, _label_bar(title, width, max(18, height // 12)))
+    return np.concatenate(rows, axis=0)

@@ -1,0 +1,137 @@
+"""ONNX export: checker, ONNX Runtime parity with PyTorch, the runtime wrapper, bad files, the CLI."""
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("onnx")
+pytest.importorskip("onnxruntime")
+
+import onnx  # noqa: E402
+from onnx import TensorProto, helper  # noqa: E402
+
+import neuflow  # noqa: E402
+from neuflow.api import estimate_flow  # noqa: E402
+from neuflow.checkpoint import save_weights  # noqa: E402
+from neuflow.cli import main  # noqa: E402
+from neuflow.errors import FileFormatError, InputError, MissingFileError  # noqa: E402
+from neuflow.export import TOLERANCE_PX, OnnxFlowModel, export_onnx  # noqa: E402
+from neuflow.infer import demo_pair  # noqa: E402
+from neuflow.io import read_flow, write_image  # noqa: E402
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return neuflow.neuflow_test().eval()
+
+
+@pytest.fixture(scope="module")
+def pair():
+    import cv2
+
+    img0, img1, _, _ = demo_pair()
+    return tuple(cv2.resize(im, (64, 48), interpolation=cv2.INTER_AREA) for im in (img0, img1))
+
+
+@pytest.fixture(scope="module")
+def static_onnx(model, tmp_path_factory):
+    path = tmp_path_factory.mktemp("onnx") / "static.onnx"
+    report = export_onnx(model, path, height=48, width=64)
+    return path, report
+
+
+def test_static_export_checks_and_matches_pytorch(static_onnx, model, pair):
+    path, report = static_onnx
+    assert path.is_file() and report.path == path and report.sizes == ((48, 64),)
+    assert report.max_abs_diff is not None and report.max_abs_diff <= TOLERANCE_PX
+    proto = onnx.load(str(path))
+    onnx.checker.check_model(proto)
+    assert [i.name for i in proto.graph.input] == ["img0", "img1"]
+    assert [o.name for o in proto.graph.output] == ["flow"]
+    assert proto.opset_import[0].version >= 17
+    onnx_model = OnnxFlowModel(path)
+    assert onnx_model.input_size == (48, 64)
+    got = estimate_flow(*pair, model=onnx_model)
+    want = estimate_flow(*pair, model=model)
+    assert np.abs(got - want).max() <= TOLERANCE_PX
+    assert np.abs(want).max() > 0.01  # a real flow, not an all-zero comparison
+
+
+def test_static_export_rejects_other_sizes_with_a_hint(static_onnx):
+    path, _ = static_onnx
+    x = torch.zeros(1, 3, 64, 64)
+    with pytest.raises(InputError, match=r"exported for 48x64 inputs \(H x W\), got 64x64.*--dynamic"):
+        OnnxFlowModel(path)(x, x)
+
+
+def test_dynamic_export_runs_at_any_size(model, tmp_path):
+    path = tmp_path / "dynamic.onnx"
+    report = export_onnx(model, path, height=40, width=56, dynamic=True)  # traced at 48x64
+    assert report.sizes == ((40, 56), (48, 64), (64, 96))
+    assert report.max_abs_diff <= TOLERANCE_PX
+    onnx_model = OnnxFlowModel(path)
+    assert onnx_model.input_size is None
+    rng = np.random.default_rng(3)
+    img0 = rng.integers(0, 255, (50, 70, 3), dtype=np.uint8)  # not a multiple of 16: padded on the host
+    img1 = np.roll(img0, 2, axis=1)
+    np.testing.assert_allclose(estimate_flow(img0, img1, model=onnx_model), estimate_flow(img0, img1, model=model),
+                               atol=TOLERANCE_PX)
+
+
+def test_export_error_messages(model, tmp_path):
+    with pytest.raises(InputError, match="opset must be >= 16"):
+        export_onnx(model, tmp_path / "a.onnx", height=48, width=64, opset=15)
+    with pytest.raises(InputError, match="must end in .onnx"):
+        export_onnx(model, tmp_path / "a.onx", height=48, width=64)
+    with pytest.raises(InputError, match="at least 32"):
+        export_onnx(model, tmp_path / "a.onnx", height=16, width=64)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_wrong_onnx_files_give_clear_errors(tmp_path):
+    x = helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 3, 32, 32])
+    y = helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 3, 32, 32])
+    graph = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "other", [x], [y])
+    other = tmp_path / "other.onnx"
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(other))
+    with pytest.raises(FileFormatError, match=r"other.onnx is not a NeuFlow export.*got inputs x \[1, 3, 32, 32\]"):
+        OnnxFlowModel(other)
+    junk = tmp_path / "junk.onnx"
+    junk.write_text("not onnx")
+    with pytest.raises(FileFormatError, match="junk.onnx is not a loadable ONNX model"):
+        OnnxFlowModel(junk)
+    with pytest.raises(MissingFileError, match="missing.onnx"):
+        OnnxFlowModel(tmp_path / "missing.onnx")
+
+
+def test_cli_export_then_infer_with_onnxruntime(model, pair, tmp_path, capsys):
+    weights = tmp_path / "tiny.pt"
+    save_weights(weights, model)
+    out = tmp_path / "model.onnx"
+    assert main(["export", "onnx", "--weights", str(weights), "-o", str(out), "--height", "48", "--width", "64"]) == 0
+    assert "max |diff|" in capsys.readouterr().out and out.is_file()
+    write_image(tmp_path / "a.png", pair[0])
+    write_image(tmp_path / "b.png", pair[1])
+    args = ["infer", str(tmp_path / "a.png"), str(tmp_path / "b.png"), "--no-progress", "-f", "npy"]
+    assert main(args + ["-o", str(tmp_path / "ort"), "--backend", "onnxruntime", "--onnx", str(out)]) == 0
+    assert main(args + ["-o", str(tmp_path / "pt"), "--weights", str(weights)]) == 0
+    got, _ = read_flow(tmp_path / "ort" / "a.npy")
+    want, _ = read_flow(tmp_path / "pt" / "a.npy")
+    assert np.abs(got - want).max() <= TOLERANCE_PX
+    # a static file and frames of another size: a one-line error, exit 2, no outputs
+    write_image(tmp_path / "big" / "a.png", np.zeros((64, 64, 3), np.uint8))
+    write_image(tmp_path / "big" / "b.png", np.zeros((64, 64, 3), np.uint8))
+    code = main(["infer", str(tmp_path / "big" / "a.png"), str(tmp_path / "big" / "b.png"), "--no-progress",
+                 "-o", str(tmp_path / "ort2"), "--backend", "onnxruntime", "--onnx", str(out)])
+    assert code == 2
+    assert "exported for 48x64" in capsys.readouterr().err
+    assert not any((tmp_path / "ort2").iterdir())

@@ -1,0 +1,238 @@
+"""``neuflow infer`` and ``neuflow demo`` end to end in tmp_path, with the tiny model's weights."""
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+import neuflow
+from neuflow.api import estimate_flow
+from neuflow.checkpoint import save_weights
+from neuflow.cli import main
+from neuflow.io import read_flow, read_image, write_image
+from neuflow.viz import flow_to_color
+
+H, W = 48, 64
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return neuflow.neuflow_test().eval()
+
+
+@pytest.fixture(scope="module")
+def weights(model, tmp_path_factory):
+    path = tmp_path_factory.mktemp("weights") / "tiny.pt"
+    save_weights(path, model)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def frames():
+    rng = np.random.default_rng(0)
+    base = cv2.GaussianBlur(rng.integers(0, 255, (H + 20, W + 20, 3), dtype=np.uint8), (5, 5), 0)
+    return [np.ascontiguousarray(base[i:i + H, 2 * i:2 * i + W]) for i in range(4)]
+
+
+def infer(weights, *args):
+    return main(["infer", *map(str, args), "--weights", weights, "--no-progress"])
+
+
+def files(folder):
+    return sorted(p.name for p in folder.iterdir()) if folder.exists() else []
+
+
+def test_two_images_every_per_pair_format(weights, model, frames, tmp_path):
+    write_image(tmp_path / "a.png", frames[0])
+    write_image(tmp_path / "b.png", frames[1])
+    out = tmp_path / "out"
+    assert infer(weights, tmp_path / "a.png", tmp_path / "b.png", "-o", out, "-f", "flo", "kitti", "npy", "color") == 0
+    assert files(out) == ["a.flo", "a.npy", "a_color.png", "a_kitti.png"]
+    want = estimate_flow(frames[0], frames[1], model=model)
+    assert np.abs(want).max() > 0.1
+    for name, atol in (("a.flo", 1e-5), ("a.npy", 1e-5), ("a_kitti.png", 1 / 64)):
+        flow, _ = read_flow(out / name)
+        np.testing.assert_allclose(flow, want, atol=atol, err_msg=name)
+    np.testing.assert_array_equal(read_image(out / "a_color.png"), flow_to_color(want))
+
+
+def test_folder_natural_sort_and_batching(weights, model, frames, tmp_path):
+    folder = tmp_path / "frames"
+    for name, frame in zip(("f1", "f2", "f10"), frames):
+        write_image(folder / f"{name}.png", frame)
+    (folder / "notes.txt").write_text("not a frame")
+    out1, out2 = tmp_path / "b1", tmp_path / "b2"
+    assert infer(weights, folder, "-o", out1, "-f", "npy") == 0
+    assert infer(weights, folder, "-o", out2, "-f", "npy", "--batch-size", "2") == 0
+    assert files(out1) == files(out2) == ["f1.npy", "f2.npy"]  # f1 -> f2 -> f10, not f1 -> f10 -> f2
+    np.testing.assert_allclose(read_flow(out1 / "f1.npy")[0], estimate_flow(frames[0], frames[1], model=model),
+                               atol=1e-5)
+    np.testing.assert_allclose(read_flow(out1 / "f2.npy")[0], estimate_flow(frames[1], frames[2], model=model),
+                               atol=1e-5)
+    for name in ("f1.npy", "f2.npy"):
+        np.testing.assert_allclose(read_flow(out1 / name)[0], read_flow(out2 / name)[0], atol=1e-5)
+
+
+def test_glob_and_skip_existing(weights, frames, tmp_path, capsys):
+    for i, frame in enumerate(frames[:3]):
+        write_image(tmp_path / f"img_{i}.png", frame)
+    out = tmp_path / "out"
+    assert infer(weights, tmp_path / "img_*.png", "-o", out, "-f", "flo") == 0
+    assert files(out) == ["img_0.flo", "img_1.flo"]
+    stamp = (out / "img_0.flo").stat().st_mtime_ns
+    (out / "img_1.flo").unlink()
+    capsys.readouterr()
+    assert infer(weights, tmp_path / "img_*.png", "-o", out, "-f", "flo", "--skip-existing") == 0
+    text = capsys.readouterr().out
+    assert "1 flow(s) written" in text and "1 pair(s) skipped" in text
+    assert files(out) == ["img_0.flo", "img_1.flo"]
+    assert (out / "img_0.flo").stat().st_mtime_ns == stamp
+
+
+def test_video_to_mp4_and_npy(weights, model, frames, tmp_path):
+    video = tmp_path / "clip.mp4"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 5, (W, H))
+    for frame in frames:
+        writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+    writer.release()
+    out = tmp_path / "out"
+    assert infer(weights, video, "-o", out, "-f", "npy", "mp4", "--max-radius", "4") == 0
+    assert files(out) == ["clip_000000.npy", "clip_000001.npy", "clip_000002.npy", "flow.mp4"]
+    cap = cv2.VideoCapture(str(out / "flow.mp4"))
+    decoded = []
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        decoded.append(frame)
+    assert len(decoded) == 3 and decoded[0].shape == (H, 2 * W, 3)  # frame | flow
+    assert cap.get(cv2.CAP_PROP_FPS) == pytest.approx(5)
+    flow, _ = read_flow(out / "clip_000000.npy")
+    assert flow.shape == (H, W, 2) and np.isfinite(flow).all()
+
+
+def test_resize_options_give_input_resolution(weights, frames, tmp_path):
+    write_image(tmp_path / "a.png", frames[0])
+    write_image(tmp_path / "b.png", frames[1])
+    assert infer(weights, tmp_path / "a.png", tmp_path / "b.png", "-o", tmp_path / "o", "-f", "npy", "--scale",
+                 "0.75", "--flow-output", "s8") == 0
+    assert read_flow(tmp_path / "o" / "a.npy")[0].shape == (H, W, 2)
+
+
+def no_outputs(folder):
+    return not folder.exists() or not any(folder.iterdir())
+
+
+def test_missing_file_is_named(weights, frames, tmp_path, capsys):
+    write_image(tmp_path / "a.png", frames[0])
+    assert infer(weights, tmp_path / "a.png", tmp_path / "nope.png", "-o", tmp_path / "out") == 2
+    err = capsys.readouterr().err
+    assert "input image not found" in err and "nope.png" in err and len(err.strip().splitlines()) == 1
+    assert no_outputs(tmp_path / "out")
+
+
+def test_non_image_file_is_named(weights, frames, tmp_path, capsys):
+    write_image(tmp_path / "a.png", frames[0])
+    (tmp_path / "b.png").write_text("this is not a PNG")
+    assert infer(weights, tmp_path / "a.png", tmp_path / "b.png", "-o", tmp_path / "out", "-f", "flo", "color") == 2
+    assert "b.png" in capsys.readouterr().err
+    assert no_outputs(tmp_path / "out")
+
+
+def test_mismatched_sizes(weights, frames, tmp_path, capsys):
+    write_image(tmp_path / "a.png", frames[0])
+    write_image(tmp_path / "b.png", cv2.resize(frames[1], (W + 16, H)))
+    assert infer(weights, tmp_path / "a.png", tmp_path / "b.png", "-o", tmp_path / "out") == 2
+    err = capsys.readouterr().err
+    assert "b.png is 48x80 but the first frame is 48x64" in err and "--resize-frames" in err
+    assert no_outputs(tmp_path / "out")
+    assert infer(weights, tmp_path / "a.png", tmp_path / "b.png", "-o", tmp_path / "out", "--resize-frames") == 0
+    assert files(tmp_path / "out") == ["a.flo"]
+
+
+def test_unwritable_output_folder(weights, frames, tmp_path, capsys):
+    write_image(tmp_path / "a.png", frames[0])
+    write_image(tmp_path / "b.png", frames[1])
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("a file where a folder should be")
+    assert infer(weights, tmp_path / "a.png", tmp_path / "b.png", "-o", blocker / "out") == 2
+    assert "cannot write to output folder" in capsys.readouterr().err
+
+
+def test_video_that_cannot_be_opened(weights, tmp_path, capsys):
+    (tmp_path / "broken.mp4").write_text("not a video")
+    assert infer(weights, tmp_path / "broken.mp4", "-o", tmp_path / "out") == 2
+    err = capsys.readouterr().err
+    assert "cannot open video" in err and "broken.mp4" in err
+    assert no_outputs(tmp_path / "out")
+
+
+def test_bad_frame_in_a_folder_stops_or_is_skipped(weights, frames, tmp_path, capsys):
+    folder = tmp_path / "frames"
+    for i, frame in enumerate(frames):
+        write_image(folder / f"{i}.png", frame)
+    (folder / "2.png").write_bytes(b"broken")
+    assert infer(weights, folder, "-o", tmp_path / "stop", "-f", "npy") == 2
+    err = capsys.readouterr().err
+    assert "2.png" in err and "--on-bad-frame skip" in err
+    assert files(tmp_path / "stop") == ["0.npy"]  # complete pairs before the bad frame; no temporary files
+    assert infer(weights, folder, "-o", tmp_path / "skip", "-f", "npy", "--on-bad-frame", "skip") == 0
+    captured = capsys.readouterr()
+    assert "1 unreadable frame(s) skipped" in captured.out
+    assert "warning: skipping unreadable frame" in captured.err and "2.png" in captured.err
+    assert files(tmp_path / "skip") == ["0.npy"]  # 0->1 only: no flow across the gap (1->3)
+
+
+def test_onnx_flags_go_together(weights, tmp_path, capsys):
+    assert main(["infer", "a.png", "b.png", "-o", str(tmp_path), "--backend", "onnxruntime"]) == 2
+    assert "--backend onnxruntime and --onnx FILE go together" in capsys.readouterr().err
+
+
+def test_demo_writes_its_picture_and_reports(tmp_path, capsys):
+    out = tmp_path / "demo.png"
+    assert main(["demo", "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    picture = read_image(out)
+    assert picture.shape[0] > 2 * 216 and picture.shape[1] >= 3 * 216
+    assert str(out) in text and "EPE" in text
+    assert "UNTRAINED" in text or "untrained" in text
+
+
+def test_demo_picks_the_bundled_weights_when_present(weights, tmp_path, capsys, monkeypatch):
+    from pathlib import Path
+
+    import neuflow.checkpoint
+
+    monkeypatch.setattr(neuflow.checkpoint, "default_weights_path", lambda: Path(weights))
+    assert main(["demo", "-o", str(tmp_path / "d.png")]) == 0
+    text = capsys.readouterr().out
+    assert "untrained" not in text.lower() and "EPE" in text
+    assert (tmp_path / "d.png").is_file()
+
+
+def test_broken_video_frame_stops_or_is_skipped(weights, frames, tmp_path, capsys):
+    video = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 5, (W, H))
+    for frame in frames + frames[:1]:
+        writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+    writer.release()
+    data = bytearray(video.read_bytes())
+    starts = [i for i in range(len(data) - 1) if data[i] == 0xFF and data[i + 1] == 0xD8]  # JPEG frame starts
+    assert len(starts) == 5
+    data[starts[2]:starts[2] + 400] = bytes(400)  # wipe frame 2
+    video.write_bytes(bytes(data))
+    assert infer(weights, video, "-o", tmp_path / "stop", "-f", "npy") == 2
+    assert "frame 2 cannot be decoded" in capsys.readouterr().err
+    assert infer(weights, video, "-o", tmp_path / "skip", "-f", "npy", "--on-bad-frame", "skip") == 0
+    captured = capsys.readouterr()
+    assert "2 flow(s) written" in captured.out and "1 unreadable frame(s) skipped" in captured.out
+    assert files(tmp_path / "skip") == ["clip_000000.npy", "clip_000003.npy"]
