@@ -1,0 +1,168 @@
+"""Pieces of a synthetic scene: layer shapes, random parametric motions and photometric effects.
+
+Motions are 3x3 float64 matrices acting on homogeneous pixel coordinates ``(x, y, 1)`` with the
+OpenCV convention (pixel centres at integer coordinates), mapping frame 0 to frame 1.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .synthetic_config import SHAPES, MotionConfig, PhotometricConfig
+from .synthetic_textures import NOISE_BANK_STD, gaussian_noise_u8, pyramid_noise
+
+
+def translation(tx: float, ty: float) -> np.ndarray:
+    """The 3x3 matrix of ``x -> x + (tx, ty)``."""
+    return np.array([[1.0, 0.0, tx], [0.0, 1.0, ty], [0.0, 0.0, 1.0]])
+
+
+def shape_mask(rng: np.random.Generator, kind: str, radius: float) -> np.ndarray:
+    """An anti-aliased mask uint8 ``[S, S]`` (0 or 255 inside) of shape ``kind`` (one of ``SHAPES``).
+
+    The shape is centred in a square patch of side ``S = 2 * ceil(radius) + 5`` and fits in a
+    circle of the given radius. Polygons are star-shaped with 3..9 vertices, blobs have a smooth
+    random boundary (a few Fourier harmonics of the radius), bars are long thin rectangles; a
+    shape sometimes has a hole.
+    """
+    if kind not in SHAPES:
+        raise ValueError(f"unknown shape {kind!r}")
+    side = 2 * int(np.ceil(radius)) + 5
+    c = (side - 1) / 2
+    mask = np.zeros((side, side), np.uint8)
+    shift = 4  # sub-pixel vertex precision for cv2 drawing
+    if kind == "ellipse":
+        axes = (radius, radius * rng.uniform(0.3, 1.0))
+        box = ((c, c), (2 * axes[0], 2 * axes[1]), float(rng.uniform(0, 180)))
+        cv2.ellipse(mask, box, 255, -1, cv2.LINE_AA)
+    else:
+        if kind == "polygon":
+            n = int(rng.integers(3, 10))
+            ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+            rad = radius * rng.uniform(0.45, 1.0, n)
+        elif kind == "blob":
+            ang = np.linspace(0, 2 * np.pi, 96, endpoint=False)
+            k = np.arange(1, 6)[:, None]
+            amp = rng.normal(0, 0.35, (5, 1)) / k
+            log_r = (amp * np.cos(k * ang + rng.uniform(0, 2 * np.pi, (5, 1)))).sum(0)
+            rad = radius * np.exp(log_r - log_r.max())
+        else:  # bar
+            half_w = radius * rng.uniform(0.04, 0.25)
+            half_l = np.sqrt(radius ** 2 - half_w ** 2)
+            ang = np.arctan2([half_w, half_w, -half_w, -half_w], [half_l, -half_l, -half_l, half_l])
+            ang += rng.uniform(0, np.pi)
+            rad = np.full(4, radius)
+        pts = np.stack([c + rad * np.cos(ang), c + rad * np.sin(ang)], -1)
+        cv2.fillPoly(mask, [np.round(pts * (1 << shift)).astype(np.int32)], 255, cv2.LINE_AA, shift)
+    if rng.random() < 0.12:
+        hole = ((c + rng.uniform(-0.3, 0.3) * radius, c + rng.uniform(-0.3, 0.3) * radius),
+                (radius * rng.uniform(0.2, 0.6), radius * rng.uniform(0.2, 0.6)), float(rng.uniform(0, 180)))
+        cv2.ellipse(mask, hole, 0, -1, cv2.LINE_AA)
+    return mask
+
+
+def sample_magnitudes(rng: np.random.Generator, bins: tuple[tuple[float, float, float], ...], n: int) -> np.ndarray:
+    """``n`` translation magnitudes in pixels from the histogram ``bins`` of ``(low, high, weight)``."""
+    weights = np.array([b[2] for b in bins], np.float64)
+    which = rng.choice(len(bins), size=n, p=weights / weights.sum())
+    low = np.array([bins[i][0] for i in which])
+    high = np.array([bins[i][1] for i in which])
+    return low + (high - low) * rng.random(n)
+
+
+def sample_motion(rng: np.random.Generator, cfg: MotionConfig, centre: tuple[float, float],
+                  image_size: tuple[int, int], magnitude: float) -> np.ndarray:
+    """A random motion ``x -> c + t + L P (x - c)`` (3x3) with ``|t| = magnitude``; see :class:`MotionConfig`."""
+    if rng.random() < cfg.horizontal_share:
+        direction = np.pi * rng.integers(0, 2) + np.deg2rad(rng.normal(0, cfg.horizontal_spread_deg))
+    else:
+        direction = rng.uniform(0, 2 * np.pi)
+    t = magnitude * np.array([np.cos(direction), np.sin(direction)])
+    strength = rng.random() ** 2  # most motions are close to rigid translations; a few deform strongly
+    a = np.deg2rad(strength * rng.uniform(-cfg.rotation_deg, cfg.rotation_deg))
+    s = np.exp(strength * rng.uniform(-1, 1) * np.log1p(cfg.zoom))
+    k = strength * rng.uniform(-cfg.shear, cfg.shear)
+    lin = np.eye(3)
+    lin[:2, :2] = s * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]) @ np.array([[1, k], [0, 1]])
+    if rng.random() < cfg.perspective_prob:
+        h, w = image_size
+        lin[2, :2] = strength * rng.uniform(-1, 1, 2) * cfg.perspective / (0.5 * np.array([w, h]))
+    cx, cy = centre
+    return translation(cx + t[0], cy + t[1]) @ lin @ translation(-cx, -cy)
+
+
+def stereo_motions(rng: np.random.Generator, bins: tuple[tuple[float, float, float], ...], n: int,
+                   image_size: tuple[int, int]) -> list[np.ndarray]:
+    """``n`` horizontal-only motions like a rectified stereo pair, back (smallest shift) to front.
+
+    All layers shift in one direction (flow ``u = -disparity`` or ``+disparity``); each has a
+    slant of up to 10% of its disparity across the image, and ``v = 0`` everywhere.
+    """
+    h, w = image_size
+    disparity = np.sort(sample_magnitudes(rng, bins, n))
+    sign = -1.0 if rng.random() < 0.5 else 1.0
+    motions = []
+    for d in disparity:
+        m = np.eye(3)
+        gx, gy = rng.uniform(-0.1, 0.1, 2) * d / np.array([w, h])
+        m[0, :] = [1 + sign * gx, sign * gy, sign * (d - gx * w / 2 - gy * h / 2)]
+        motions.append(m)
+    return motions
+
+
+def photometric(rng: np.random.Generator, img0: np.ndarray, img1: np.ndarray,
+                cfg: PhotometricConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Apply random photometric differences (see :class:`PhotometricConfig`) to two frames.
+
+    Args:
+        img0, img1: uint8 RGBA ``[H, W, 4]`` (alpha is carried along unchanged).
+
+    Returns:
+        The two frames, uint8 RGB ``[H, W, 3]``.
+    """
+    h, w = img0.shape[:2]
+    out0, out1 = img0, img1
+    if cfg.fog_density > 0 and rng.random() < cfg.fog_prob:
+        veil = pyramid_noise(rng, max(2, h // 8), max(2, w // 8), roughness=1.5, coarsest_cells=3)
+        veil = cv2.resize(veil, (w, h), interpolation=cv2.INTER_LINEAR)
+        fog = np.empty_like(img0)
+        fog[...] = np.append(rng.uniform(150, 250) * (1 + rng.uniform(-0.08, 0.08, 3)), 255).clip(0, 255)
+        density = rng.uniform(0.1, 1.0) * cfg.fog_density
+        fogged = []
+        for img, d in ((img0, density), (img1, density * rng.uniform(0.9, 1.1))):
+            alpha = np.float32(min(1.0, d)) * (np.float32(0.4) + np.float32(0.6) * veil)
+            fogged.append(cv2.blendLinear(fog, img, alpha, 1 - alpha))
+        out0, out1 = fogged
+    gain = (1 + rng.uniform(-cfg.brightness, cfg.brightness)) * (1 + rng.uniform(-cfg.colour, cfg.colour, 3))
+    gamma = np.exp(rng.uniform(-cfg.gamma, cfg.gamma))
+    if cfg.brightness > 0 or cfg.colour > 0 or cfg.gamma > 0:
+        levels = np.arange(256, dtype=np.float64)[:, None] / 255.0
+        lut = np.empty((256, 4), np.uint8)
+        lut[:, :3] = np.clip(255.0 * (levels ** gamma) * gain[None, :], 0, 255).round()
+        lut[:, 3] = np.arange(256)
+        out1 = cv2.LUT(out1, lut.reshape(256, 1, 4))
+    if cfg.blur_sigma > 0 and rng.random() < cfg.blur_prob:
+        sigma = rng.uniform(0.3, 1.0) * cfg.blur_sigma
+        if rng.random() < 0.5:
+            out0 = cv2.GaussianBlur(out0, (0, 0), sigma)
+        else:
+            out1 = cv2.GaussianBlur(out1, (0, 0), sigma)
+    if cfg.noise_std > 0 and rng.random() < cfg.noise_prob:
+        noisy = []
+        for img in (out0, out1):
+            gain = float(rng.uniform(0, cfg.noise_std)) / NOISE_BANK_STD
+            noise = gaussian_noise_u8(rng, h, w)  # RGB 128 + N(0, NOISE_BANK_STD), alpha 128
+            noisy.append(cv2.addWeighted(img, 1.0, noise, gain, -128.0 * gain))
+        out0, out1 = noisy
+    frames = []
+    for img in (out0, out1):
+        if cfg.jpeg_prob > 0 and rng.random() < cfg.jpeg_prob:
+            quality = int(rng.uniform(cfg.jpeg_quality, 95))
+            ok, data = cv2.imencode(".jpg", cv2.cvtColor(img, cv2.COLOR_RGBA2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+            if not ok:
+                raise RuntimeError(f"cv2.imencode could not JPEG-encode a {img.shape} uint8 frame")
+            frames.append(cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB))
+        else:
+            frames.append(cv2.cvtColor(img, cv2.COLOR_RGBA2RGB))
+    return frames[0], frames[1]
