@@ -330,19 +330,15 @@ def huge(tmp_path_factory) -> dict[str, str]:
     return json.loads(out.read_text())
 
 
-_NO_MEMORY_CHECK = ("no size or memory check: the network input is allocated at full size (RuntimeError from "
-                    "the allocator under a 1 GiB cap; an out-of-memory crash without it)")
-
-
 @case("api-huge", "estimate_flow", f"huge images ({API_HUGE}x{API_HUGE}, zero-stride tensors: no memory behind them)",
-      "InputError", "GiB", xfail=_NO_MEMORY_CHECK,
-      note="should refuse before allocating, with the memory it would need and a hint to pass max_side/scale")
+      "InputError", "GiB of memory on cpu, but only",
+      note="refused before allocating, with the memory it would need and a hint to pass max_side/scale")
 def _(c, ctx, tmp_path, capsys, huge):
     assert huge["estimate_flow"].startswith("InputError: ") and c.expect in huge["estimate_flow"], huge["estimate_flow"]
 
 
-@case("stream-huge", "FlowStream.push_many", f"huge frames ({API_HUGE}x{API_HUGE})", "InputError", "GiB",
-      xfail=_NO_MEMORY_CHECK)
+@case("stream-huge", "FlowStream.push_many", f"huge frames ({API_HUGE}x{API_HUGE})", "InputError",
+      "shrink them with max_side=... or scale=...")
 def _(c, ctx, tmp_path, capsys, huge):
     assert huge["flowstream"].startswith("InputError: ") and c.expect in huge["flowstream"], huge["flowstream"]
 
@@ -856,9 +852,7 @@ def _(c, ctx, tmp_path, capsys, enospc):
 
 
 @case("infer-file-too-large-npy", "neuflow infer", "a write that fails half-way (file size limit, EFBIG) in -f npy",
-      "exit 2", "a.npy: File too large",
-      xfail="io._write_npy: np.save loses the errno; the user sees `cannot write OUT/a.npy: problem writing element "
-            "1024 to file`, which does not say why")
+      "exit 2", "a.npy: File too large")
 def _(c, ctx, tmp_path, capsys):
     a, b = pair(tmp_path, ctx["frames"][0], ctx["frames"][1])
     (tmp_path / "out").mkdir()
@@ -867,9 +861,7 @@ def _(c, ctx, tmp_path, capsys):
 
 
 @case("infer-file-too-large-mp4", "neuflow infer", "a write that fails half-way (file size limit, EFBIG) in -f mp4",
-      "exit 2", "flow.mp4",
-      xfail="infer._Writer: cv2.VideoWriter ignores write errors, so a truncated flow.mp4 is renamed into place and "
-            "the run reports success")
+      "exit 2", "flow.mp4: the video is incomplete")
 def _(c, ctx, tmp_path, capsys):
     frames = [np.ascontiguousarray(np.tile(f, (4, 4, 1))) for f in ctx["frames"]]  # 192x256: a few KB per frame
     folder = tmp_path / "frames"

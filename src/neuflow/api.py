@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ._checks import MIN_SIDE
+from ._memory import available_bytes, gib, inference_bytes
 from .errors import InputError
 from .models import FrameFeatures, Padding
 from .precision import PRECISIONS, Precision, prepare_for_inference, resolve_device, resolve_precision
@@ -33,7 +34,8 @@ def to_image_tensor(image: Any, name: str = "image") -> Tensor:
         name: how error messages call the argument.
 
     Returns:
-        float32 tensor ``[1, 3, H, W]`` (on the input's device for tensors, CPU for arrays).
+        tensor ``[1, 3, H, W]``, uint8 or float as given, on the input's device for tensors and on
+        the CPU for arrays (a view where possible: nothing is copied yet).
     """
     if isinstance(image, np.ndarray):
         if image.ndim != 3 or image.shape[2] != 3:
@@ -53,7 +55,7 @@ def to_image_tensor(image: Any, name: str = "image") -> Tensor:
                          f"got {type(image).__name__}")
     if min(tensor.shape[-2:]) < 1:
         raise InputError(f"{name} is empty (shape {list(image.shape)})")
-    return tensor.float()
+    return tensor
 
 
 def resized_size(height: int, width: int, *, max_side: int | None = None,
@@ -148,9 +150,24 @@ class _Runner:
         if len(shapes) > 1:
             listing = ", ".join(f"{n}: {tuple(t.shape[-2:])}" for n, t in zip(names, tensors))
             raise InputError(f"all images must have the same size (H, W); got {listing}")
-        x = torch.cat([t.to(self.device) for t in tensors], dim=0)
-        size = (int(x.shape[-2]), int(x.shape[-1]))
-        return _resize_images(x, resized_size(*size, max_side=self.max_side, scale=self.scale)), size
+        size = (int(tensors[0].shape[-2]), int(tensors[0].shape[-1]))
+        net_size = resized_size(*size, max_side=self.max_side, scale=self.scale)
+        self._check_memory(len(tensors), size, net_size)
+        x = torch.cat([t.to(self.device).float() for t in tensors], dim=0)
+        for name, image in zip(names, x):
+            if not bool(torch.isfinite(image.sum())):
+                raise InputError(f"{name} contains NaN or infinite values")
+        return _resize_images(x, net_size), size
+
+    def _check_memory(self, n_images: int, size: tuple[int, int], net_size: tuple[int, int]) -> None:
+        """Refuse inputs whose conversion and network pass would not fit in the device's memory."""
+        need = n_images * (size[0] * size[1] * 3 * 4) + inference_bytes(max(n_images - 1, 1), *net_size)
+        have = available_bytes(self.device)
+        if have is not None and need > have:
+            raise InputError(
+                f"{size[0]}x{size[1]} images (network input {net_size[0]}x{net_size[1]}) need about {gib(need)} "
+                f"of memory on {self.device}, but only {gib(have)} is available; shrink them with max_side=... or "
+                f"scale=... (--max-side / --scale on the command line)")
 
     def to_numpy(self, flow: Tensor, size: tuple[int, int]) -> list[np.ndarray]:
         """Flows ``[N, 2, h, w]`` at network size -> N arrays ``[H, W, 2]`` at the input size."""

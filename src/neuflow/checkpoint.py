@@ -51,7 +51,9 @@ def read_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
     try:
         obj = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:  # torch raises many types for corrupt/foreign files
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        # torch's first sentence says what failed; the rest suggests weights_only=False, which is
+        # exactly what an untrusted file must not get
+        msg = str(exc).strip().splitlines()[0].split(". ")[0] if str(exc).strip() else type(exc).__name__
         raise CheckpointError(
             f"{path} is not a readable PyTorch checkpoint (corrupt, truncated, or holding objects other than "
             f"tensors and plain containers): {msg[:300]}") from exc

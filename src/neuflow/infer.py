@@ -231,6 +231,7 @@ class _Writer:
         self.want_video = "mp4" in config.formats and not (config.skip_existing and self.video_path.exists())
         self.fps = config.fps or fps or 10.0
         self._video: cv2.VideoWriter | None = None
+        self._video_frames = 0
 
     def targets(self, name: str) -> dict[str, Path]:
         return {f: self.config.output_dir / f"{name}{_SUFFIX[f]}" for f in self.per_pair}
@@ -263,6 +264,7 @@ class _Writer:
             # On success the stack releases the writer, then renames the file into place;
             # on an error it releases it and removes the temporary file.
             tmp = self.stack.enter_context(atomic_path(self.video_path))
+            self.stack.push(lambda exc_type, *_: self._check_video(tmp) if exc_type is None else None)
             video = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (rgb.shape[1], rgb.shape[0]))
             self.stack.callback(video.release)
             if not video.isOpened():
@@ -270,6 +272,18 @@ class _Writer:
             self._video = video
             self.summary.files.append(self.video_path)
         self._video.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        self._video_frames += 1
+
+    def _check_video(self, tmp: Path) -> None:
+        """After the writer is released: OpenCV ignores write errors, so count what was stored."""
+        cap = cv2.VideoCapture(str(tmp))
+        try:
+            stored = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
+        finally:
+            cap.release()
+        if stored != self._video_frames:
+            raise OutputError(f"cannot write {self.video_path}: the video is incomplete ({stored} of "
+                              f"{self._video_frames} frames stored; is the disk full?)")
 
 
 def run_infer(config: InferConfig, *, model: Any = None) -> InferSummary:

@@ -29,6 +29,7 @@ images at most :data:`MAX_IMAGE_PIXELS`, and no less data than the header implie
 from __future__ import annotations
 
 import ast
+import io
 import os
 import re
 import struct
@@ -349,8 +350,10 @@ def _read_npy(path: Path) -> np.ndarray:
 
 
 def _write_npy(path: PathLike, flow: np.ndarray) -> None:
-    with atomic_path(path) as tmp:
-        np.save(tmp, flow)
+    # np.save to a file reports a failed write without its reason (errno); write the bytes ourselves
+    buffer = io.BytesIO()
+    np.save(buffer, flow)
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 # ----------------------------------------------------------------------------- by extension
