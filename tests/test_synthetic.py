@@ -292,3 +292,14 @@ def test_dataloader_workers_yield_distinct_deterministic_samples():
 def test_invalid_values_raise_input_error(make, match):
     with pytest.raises(InputError, match=match):
         make()
+
+
+def test_composite_of_a_one_pixel_region():
+    """A layer whose box is 1x1 pixel (regression: OpenCV's scalar compare failed there)."""
+    from neuflow.data.synthetic_render import _composite
+
+    region = np.zeros((1, 1, 4), np.uint8)
+    layer = np.full((1, 1, 4), 200, np.uint8)
+    layer[..., 3] = 255
+    alpha = _composite(region, layer)
+    assert alpha.shape == (1, 1) and region[0, 0, :3].tolist() == [200, 200, 200]

@@ -81,7 +81,8 @@ def _flow_of(m: np.ndarray, box: tuple[int, int, int, int]) -> tuple[np.ndarray,
 def _composite(region: np.ndarray, rgba: np.ndarray) -> np.ndarray:
     """Alpha-composite ``rgba`` uint8 ``[h, w, 4]`` over ``region`` uint8 ``[h, w, 4]`` in place; its alpha ``[h, w]``."""
     alpha = cv2.extractChannel(rgba, 3)
-    cv2.copyTo(rgba, cv2.compare(alpha, 255, cv2.CMP_EQ), region)
+    # (a NumPy comparison: cv2.compare with a scalar fails on a 1x1 region)
+    cv2.copyTo(rgba, (alpha == 255).view(np.uint8), region)
     edge = cv2.findNonZero(cv2.inRange(alpha, 1, 254))  # (x, y) of partly covered pixels, or None
     if edge is not None:
         edge = edge.reshape(-1, 2)
