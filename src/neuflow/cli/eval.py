@@ -1,0 +1,93 @@
+"""``neuflow eval``: accuracy of a checkpoint on a dataset (over :func:`neuflow.evaluate.evaluate`)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+
+from .._fileio import atomic_path
+from ..evaluate import PROTOCOLS, EvalResult, build_dataset, evaluate
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected HxW such as 384x512, got {text!r}") from None
+    return h, w
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "eval", help="evaluate weights on a dataset (EPE, outliers, Fl-all)",
+        description="Evaluate NeuFlow weights on a dataset: EPE (pooled and per-image mean), 1/3/5 px outlier "
+                    "percentages, KITTI Fl-all, noc/occ splits where the dataset has occlusion masks. "
+                    "Padding and max-flow follow each dataset's protocol (docs/evaluation.md) unless given.")
+    p.add_argument("--dataset", required=True, choices=list(PROTOCOLS), help="dataset name")
+    p.add_argument("--root", help="the dataset's folder (all but motorcycle and synthetic)")
+    p.add_argument("--split", help="override the protocol's split (e.g. train, val, test)")
+    p.add_argument("--pass", dest="pass_name", default="clean", choices=("clean", "final"),
+                   help="Sintel / Things pass")
+    p.add_argument("--kitti-flow", default="flow_occ", choices=("flow_occ", "flow_noc"),
+                   help="KITTI ground truth: all pixels (flow_occ) or non-occluded only (flow_noc)")
+    p.add_argument("--weights", help="checkpoint path (default: the bundled weights)")
+    p.add_argument("--resolution", default="full", choices=("full", "s8"),
+                   help="full resolution, or the 1/8-resolution protocol (errors in 1/8 pixels)")
+    p.add_argument("--padding", choices=("sintel", "kitti"), help="override the dataset's padding mode")
+    p.add_argument("--max-flow", type=float, help="count only pixels with |gt| below this (Things default 400)")
+    p.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "fp16"), help="autocast precision")
+    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    p.add_argument("--threads", type=int, help="torch CPU threads")
+    p.add_argument("--scale", type=float, default=1.0, help="motorcycle: resize factor in (0, 1]")
+    p.add_argument("--count", type=int, default=64, help="synthetic: number of pairs")
+    p.add_argument("--size", type=_size, default=(384, 512), help="synthetic: HxW")
+    p.add_argument("--seed", type=int, default=0, help="synthetic: seed")
+    p.add_argument("--per-image", action="store_true", help="also print (and save) each image's metrics")
+    p.add_argument("--json", help="write the result as JSON to this path")
+    p.add_argument("--csv", help="write the metrics as CSV to this path (one row per image with --per-image)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=run)
+
+
+def _write_csv(path: str, result: EvalResult) -> None:
+    rows = [dict(image=str(i), **m) for i, m in enumerate(result.per_image or [])]
+    rows.append(dict(image="pooled", **result.metrics))
+    fields = ["image", *sorted({k for r in rows for k in r if k != "image"})]
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from ..checkpoint import load_model
+    from ..precision import resolve_device
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    protocol = PROTOCOLS[args.dataset]
+    model = load_model(args.weights, device=resolve_device(args.device))
+    dataset = build_dataset(args.dataset, args.root, split=args.split, pass_name=args.pass_name,
+                            kitti_flow=args.kitti_flow, scale=args.scale, count=args.count, size=args.size,
+                            seed=args.seed)
+    max_flow = args.max_flow if args.max_flow is not None else protocol["max_flow"]
+    result = evaluate(model, dataset, padding=args.padding or protocol["padding"], max_flow=max_flow,
+                      resolution=args.resolution, precision=args.precision, per_image=args.per_image,
+                      progress=not args.no_progress)
+    result.settings.update(dataset=args.dataset, weights=args.weights or "default", split=args.split
+                           or protocol["split"], pass_name=args.pass_name)
+    print(result.table(f"{args.dataset} ({args.resolution}, {result.n_images} pairs)"))
+    if args.per_image:
+        print("\n| image | epe | outlier_3px | fl_all | pixels |\n| --- | --- | --- | --- | --- |")
+        for i, m in enumerate(result.per_image or []):
+            print(f"| {i} | {m['epe']:.4f} | {m['outlier_3px']:.2f} | {m['fl_all']:.2f} | {int(m['n_pixels'])} |")
+    if args.json:
+        text = json.dumps(result.to_dict(), indent=2, allow_nan=False)
+        with atomic_path(args.json) as tmp:
+            tmp.write_text(text + "\n")
+    if args.csv:
+        _write_csv(args.csv, result)
+    return 0

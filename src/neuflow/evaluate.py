@@ -1,0 +1,283 @@
+"""Evaluation of a flow model on a dataset, at full resolution or by the 1/8-resolution protocol.
+
+The protocol is written down in ``docs/evaluation.md``. In short:
+
+* ``resolution="full"``: images are replicate-padded to a multiple of 16 ("sintel" or "kitti"
+  mode) inside the model, the flow is cropped back and compared with the ground truth in pixels.
+* ``resolution="s8"``: images are **cropped** down to a multiple of 16 (as the paper's 120x66 and
+  128x54 imply: 540 -> 528, 436 -> 432), the model's refined 1/8 flow is compared with the
+  ground truth brought to 1/8 by :func:`downsample_flow_s8` (area mean of the valid pixels of each
+  8x8 cell, divided by 8). Errors are in 1/8-resolution pixels.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator, Literal, Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+from torch.utils.data import Dataset
+from tqdm import tqdm
+
+from .errors import InputError
+from .metrics import METRIC_NAMES, MetricAccumulator
+from .models import NeuFlow
+
+Resolution = Literal["full", "s8"]
+Precision = Literal["fp32", "bf16", "fp16"]
+#: A flow method other than NeuFlow: ``(img0, img1)`` ``[1, 3, H, W]`` 0..255 -> flow ``[1, 2, H, W]``.
+FlowFn = Callable[[Tensor, Tensor], Tensor]
+
+_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+def autocast(precision: Precision, device: torch.device | str) -> contextlib.AbstractContextManager:
+    """Context for running a model in ``precision``: nothing for fp32, else ``torch.autocast``."""
+    if precision == "fp32":
+        return contextlib.nullcontext()
+    if precision not in _DTYPES:
+        raise InputError(f"precision must be 'fp32', 'bf16' or 'fp16', got {precision!r}")
+    return torch.autocast(device_type=torch.device(device).type, dtype=_DTYPES[precision])
+
+
+def crop_to_multiple(x: Tensor, *, divisor: int = 16, padding: str = "sintel") -> Tensor:
+    """Crop ``[..., H, W]`` down to multiples of ``divisor``.
+
+    Rows are removed evenly from top and bottom (odd row at the bottom) in "sintel" mode and from
+    the bottom only in "kitti" mode; columns evenly from left and right in both.
+    """
+    h, w = x.shape[-2:]
+    dh, dw = h % divisor, w % divisor
+    top = 0 if padding == "kitti" else dh // 2
+    left = dw // 2
+    return x[..., top:top + h - dh, left:left + w - dw]
+
+
+def downsample_flow_s8(flow: Tensor, valid: Tensor, *, factor: int = 8, min_valid_fraction: float = 0.5,
+                       occlusion: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor | None]:
+    """Ground truth at 1/``factor`` resolution: area mean of the valid pixels of each cell, / factor.
+
+    Args:
+        flow: ``[B, 2, H, W]`` in full-resolution pixels, H and W multiples of ``factor``.
+        valid: ``[B, H, W]`` bool or {0, 1} float.
+        min_valid_fraction: a cell is valid where at least this fraction of its pixels are.
+        occlusion: optional ``[B, H, W]``; a cell is occluded where at least half of its valid
+            pixels are.
+
+    Returns:
+        ``(flow_s8 [B, 2, H/f, W/f]`` in 1/f-resolution pixels, ``valid_s8 [B, H/f, W/f]`` bool,
+        ``occlusion_s8`` bool or None).
+
+    Example:
+        >>> flow = torch.ones(1, 2, 16, 16) * 8
+        >>> f8, v8, _ = downsample_flow_s8(flow, torch.ones(1, 16, 16))
+        >>> f8.shape, float(f8.mean()), bool(v8.all())
+        (torch.Size([1, 2, 2, 2]), 1.0, True)
+    """
+    h, w = flow.shape[-2:]
+    if h % factor or w % factor:
+        raise InputError(f"flow height and width must be multiples of {factor}, got {h}x{w}")
+    v = (valid > 0.5).to(torch.float64).unsqueeze(1)  # [B, 1, H, W]
+    finite = torch.isfinite(flow).all(dim=1, keepdim=True)
+    v = v * finite
+    f = torch.where(finite, flow.to(torch.float64), torch.zeros((), dtype=torch.float64))
+    count = F.avg_pool2d(v, factor)  # fraction valid per cell, [B, 1, h, w]
+    mean = F.avg_pool2d(f * v, factor) / count.clamp_min(1e-12)  # [B, 2, h, w]
+    valid_s8 = (count[:, 0] >= min_valid_fraction) & (count[:, 0] > 0)
+    occ_s8 = None
+    if occlusion is not None:
+        occ = (occlusion > 0.5).to(torch.float64).unsqueeze(1)
+        occ_s8 = (F.avg_pool2d(occ * v, factor) / count.clamp_min(1e-12))[:, 0] >= 0.5
+    return (mean / factor).float(), valid_s8, occ_s8
+
+
+@dataclass
+class EvalResult:
+    """Metrics of one model on one dataset (names as in :mod:`neuflow.metrics`)."""
+
+    metrics: dict[str, float]
+    resolution: str
+    n_images: int
+    per_image: list[dict[str, Any]] | None = None
+    settings: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (NaN becomes None)."""
+        def clean(d: dict[str, Any]) -> dict[str, Any]:
+            return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in d.items()}
+        return {"resolution": self.resolution, "n_images": self.n_images, "settings": self.settings,
+                "metrics": clean(self.metrics),
+                "per_image": None if self.per_image is None else [clean(m) for m in self.per_image]}
+
+    def table(self, title: str = "") -> str:
+        """Markdown table of the pooled metrics (and the splits present)."""
+        prefixes = [p for p in ("", "noc_", "occ_") if f"{p}epe" in self.metrics]
+        cols = ["pixels", "epe", "epe_image_mean", *METRIC_NAMES[1:]]
+        lines = [f"| {title or 'split'} | " + " | ".join(cols) + " |", "|" + " --- |" * (len(cols) + 1)]
+        for p in prefixes:
+            vals = [f"{int(self.metrics[p + 'n_pixels'])}"] + [f"{self.metrics[p + c]:.4f}" for c in cols[1:]]
+            lines.append(f"| {p.rstrip('_') or 'all'} | " + " | ".join(vals) + " |")
+        return "\n".join(lines)
+
+
+def _samples(dataset: Sequence, progress: bool) -> Iterator[tuple[int, tuple]]:
+    for i in tqdm(range(len(dataset)), desc="eval", unit="pair", disable=not progress, leave=False):
+        yield i, dataset[i]
+
+
+def _describe(dataset: Any, i: int) -> str:
+    describe = getattr(dataset, "describe", None)
+    return f"sample {i} ({describe(i)})" if callable(describe) else f"sample {i}"
+
+
+@torch.inference_mode()
+def evaluate(model: NeuFlow | FlowFn, dataset: Sequence, *, padding: str = "sintel", max_flow: float | None = None,
+             resolution: Resolution = "full", precision: Precision = "fp32", per_image: bool = False,
+             progress: bool = True, s8_min_valid: float = 0.5, device: str | torch.device | None = None
+             ) -> EvalResult:
+    """Evaluate a model on every sample of ``dataset``.
+
+    Args:
+        model: a :class:`~neuflow.NeuFlow` (evaluated in eval mode; its device is used), or any
+            callable ``(img0, img1) -> flow`` on ``[1, 3, H, W]`` images (full resolution only).
+        dataset: yields ``(img0, img1, flow, valid)`` per the dataset contract (images float
+            ``[3, H, W]`` 0..255, flow ``[2, H, W]``, valid ``[H, W]``), optionally with a fifth
+            element, an occlusion mask ``[H, W]`` (true = occluded), which adds the noc/occ splits.
+        padding: "sintel" (even) or "kitti" (bottom) padding, or cropping for ``resolution="s8"``.
+        max_flow: count only pixels with ``|gt| < max_flow`` (full-resolution pixels; Things: 400).
+        resolution: "full" or "s8" (the 1/8 protocol; errors in 1/8-resolution pixels).
+        precision: "fp32", or "bf16"/"fp16" autocast.
+        per_image: also return each sample's metrics.
+        progress: show a progress bar (stderr).
+        s8_min_valid: the 1/8 protocol's minimum fraction of valid pixels of a valid cell.
+        device: where a non-NeuFlow callable's inputs go (default cpu).
+
+    Returns:
+        :class:`EvalResult` with pooled metrics, ``epe_image_mean`` and the counts.
+
+    Example:
+        >>> from neuflow.data.motorcycle import Motorcycle
+        >>> result = evaluate(model, Motorcycle(scale=0.5))  # doctest: +SKIP
+        >>> result.metrics["epe"]  # doctest: +SKIP
+    """
+    if resolution not in ("full", "s8"):
+        raise InputError(f"resolution must be 'full' or 's8', got {resolution!r}")
+    if padding not in ("sintel", "kitti"):
+        raise InputError(f"padding must be 'sintel' or 'kitti', got {padding!r}")
+    is_neuflow = isinstance(model, NeuFlow)
+    if resolution == "s8" and not is_neuflow:
+        raise InputError("resolution='s8' needs a NeuFlow model (other methods have no 1/8 output)")
+    if is_neuflow:
+        model.eval()
+        device = next(model.parameters()).device
+    device = torch.device(device or "cpu")
+    if len(dataset) == 0:
+        raise InputError("the dataset is empty")
+    acc = MetricAccumulator(max_flow=max_flow if resolution == "full" else None)
+    for i, sample in _samples(dataset, progress):
+        if len(sample) not in (4, 5) or sample[2] is None:
+            raise InputError(f"{_describe(dataset, i)} has no ground-truth flow; evaluation needs "
+                             "(img0, img1, flow, valid[, occlusion]) samples")
+        img0, img1, flow, valid = (t.unsqueeze(0).to(device) if t is not None else None for t in sample[:4])
+        occ = sample[4].unsqueeze(0).to(device) if len(sample) == 5 and sample[4] is not None else None
+        if valid is None:
+            valid = torch.ones_like(flow[:, 0])
+        if flow.shape[-2:] != img0.shape[-2:]:
+            raise InputError(f"{_describe(dataset, i)}: flow is {list(flow.shape[-2:])} but the images are "
+                             f"{list(img0.shape[-2:])}")
+        if resolution == "full":
+            with autocast(precision, device):
+                pred = model(img0, img1, padding=padding)[-1] if is_neuflow else model(img0, img1)
+        else:
+            img0, img1, flow, valid = (crop_to_multiple(t, padding=padding) for t in (img0, img1, flow, valid))
+            occ = None if occ is None else crop_to_multiple(occ, padding=padding)
+            with autocast(precision, device):
+                pred = model(img0, img1, output="s8", padding=padding)[-1]
+            if max_flow is not None:
+                valid = valid * (torch.linalg.vector_norm(flow, dim=1) < max_flow)
+            flow, valid, occ = downsample_flow_s8(flow, valid, min_valid_fraction=s8_min_valid, occlusion=occ)
+        if pred.shape != flow.shape:
+            raise InputError(f"{_describe(dataset, i)}: the prediction has shape {list(pred.shape)}, "
+                             f"expected {list(flow.shape)}")
+        acc.add(pred.float(), flow, valid, occlusion=occ)
+    settings = {"padding": padding, "max_flow": max_flow, "precision": precision, "resolution": resolution}
+    if resolution == "s8":
+        settings["s8_min_valid"] = s8_min_valid
+    return EvalResult(metrics=acc.result(), resolution=resolution, n_images=len(acc.per_image),
+                      per_image=acc.per_image if per_image else None, settings=settings)
+
+
+# ---------------------------------------------------------------- datasets by name
+
+#: Evaluation protocol of each dataset name: the split evaluated and the padding / max-flow rule (spec 8).
+PROTOCOLS: dict[str, dict[str, Any]] = {
+    "chairs": {"split": "val", "padding": "sintel", "max_flow": None},
+    "things": {"split": "test", "padding": "sintel", "max_flow": 400.0},
+    "sintel": {"split": "train", "padding": "sintel", "max_flow": None},
+    "kitti": {"split": "train", "padding": "kitti", "max_flow": None},
+    "hd1k": {"split": None, "padding": "kitti", "max_flow": None},
+    "folder": {"split": None, "padding": "sintel", "max_flow": None},
+    "motorcycle": {"split": None, "padding": "sintel", "max_flow": None},
+    "synthetic": {"split": "val", "padding": "sintel", "max_flow": None},
+}
+
+
+class WithOcclusion(Dataset):
+    """Adds the occlusion mask as a fifth sample element, for datasets whose ``sample(i)`` returns a
+    dict with ``"occlusion"`` (e.g. :class:`~neuflow.data.synthetic.SyntheticFlowDataset`)."""
+
+    def __init__(self, dataset: Any) -> None:
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def describe(self, index: int) -> Any:
+        return self.dataset.describe(index)
+
+    def __getitem__(self, index: int) -> tuple[Tensor, ...]:
+        s = self.dataset.sample(index)
+        img0, img1, flow = (torch.from_numpy(s[k]).permute(2, 0, 1).float().contiguous()
+                            for k in ("img0", "img1", "flow"))
+        return img0, img1, flow, torch.from_numpy(s["valid"]).float(), torch.from_numpy(s["occlusion"]).float()
+
+
+def build_dataset(name: str, root: str | Path | None = None, *, split: str | None = None, pass_name: str = "clean",
+                  kitti_flow: str = "flow_occ", scale: float = 1.0, count: int = 64,
+                  size: tuple[int, int] = (384, 512), seed: int = 0) -> Dataset:
+    """The evaluation dataset called ``name`` (a key of :data:`PROTOCOLS`).
+
+    Args:
+        name: chairs, things, sintel, kitti, hd1k, folder (need ``root``), motorcycle or synthetic.
+        root: the dataset's folder (see the classes in :mod:`neuflow.data.datasets`).
+        split: override the protocol's split.
+        pass_name: "clean" or "final" (Things, Sintel).
+        kitti_flow: "flow_occ" (all pixels) or "flow_noc" (non-occluded) for KITTI.
+        scale: Motorcycle resize factor.
+        count, size, seed: the synthetic split's number of pairs, (H, W) and seed; its samples
+            carry occlusion masks, so the noc/occ splits are reported.
+    """
+    if name not in PROTOCOLS:
+        raise InputError(f"unknown dataset {name!r}; expected one of {', '.join(PROTOCOLS)}")
+    split = split or PROTOCOLS[name]["split"]
+    if name == "motorcycle":
+        from .data.motorcycle import Motorcycle
+        return Motorcycle(scale=scale)
+    if name == "synthetic":
+        from .data.synthetic import SyntheticFlowDataset
+        return WithOcclusion(SyntheticFlowDataset(count, size=size, seed=seed, split=split))
+    if root is None:
+        raise InputError(f"dataset {name!r} needs --root, the folder holding it")
+    from .data import datasets as d
+    if name in ("things", "sintel"):
+        return d.DATASETS[name](root, split, pass_name)
+    if name == "kitti":
+        return d.KittiFlow(root, split, flow_type=kitti_flow)
+    if name == "chairs":
+        return d.FlyingChairs(root, split)
+    return d.DATASETS[name](root)

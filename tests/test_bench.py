@@ -1,0 +1,229 @@
+"""Benchmark end to end at a tiny size (no timing assertions), and the eval/bench CLIs."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import neuflow
+from neuflow import bench
+from neuflow.checkpoint import default_weights_path, save_weights
+from neuflow.cli import main
+from neuflow.errors import InputError
+
+SIZE = (48, 64)
+
+
+class ListDataset(torch.utils.data.Dataset):
+    def __init__(self, samples):
+        self.samples = samples
+
+    def __len__(self):
+        return len(self.samples)
+
+    def __getitem__(self, i):
+        return self.samples[i]
+
+
+def _accuracy_set():
+    img0, img1 = bench.bench_frames(*SIZE)
+    flow = torch.tensor([3.0, 1.0]).view(2, 1, 1).expand(2, *SIZE).clone()  # bench_frames shifts by (3, 1)
+    return ListDataset([(img0[0], img1[0], flow, torch.ones(SIZE))])
+
+
+@pytest.fixture(scope="module")
+def report():
+    torch.manual_seed(0)
+    config = bench.BenchConfig(sizes=(SIZE,), modes=("pair", "stream"), outputs=("full", "s8"), precisions=("fp32",),
+                               threads=1, warmup=0, repeats=2, peers=("dis_ultrafast", "farneback", "raft_large"),
+                               budget_gb=1.0)
+    return bench.run_benchmark({"neuflow": neuflow.neuflow_test()}, config, accuracy=_accuracy_set(),
+                               accuracy_name="shifted texture", random_weights=True)
+
+
+def test_records_cover_every_combination(report):
+    keys = {(r.method, r.mode, r.output) for r in report.records}
+    assert keys == {("neuflow", m, o) for m in ("pair", "stream") for o in ("full", "s8")} | {
+        ("dis_ultrafast", "pair", "full"), ("farneback", "pair", "full"), ("raft_large", "pair", "full")}
+    for r in report.records:
+        if r.method == "raft_large" and r.median_s is None:
+            assert r.note == "not installed (needs torchvision)"
+            continue
+        assert r.min_s <= r.median_s <= r.max_s and r.fps == pytest.approx(r.batch / r.median_s)
+        assert (r.height, r.width) == SIZE and r.time_ratio_to_neuflow > 0
+
+
+def test_neuflow_records_carry_flops_memory_and_ratios(report):
+    nf = {(r.mode, r.output): r for r in report.records if r.method == "neuflow"}
+    ref = nf[("pair", "full")]
+    assert ref.time_ratio_to_neuflow == pytest.approx(1.0)
+    assert ref.params == sum(p.numel() for p in neuflow.neuflow_test().parameters())
+    assert nf[("pair", "s8")].gflops < ref.gflops  # the 1/8 output skips the upsampler
+    assert nf[("stream", "full")].gflops < ref.gflops  # one backbone per frame instead of two
+    for r in nf.values():
+        assert r.gflops > 0 and r.peak_mem_mb is not None and r.peak_mem_mb >= 0
+        assert r.effective_gflops_per_s == pytest.approx(r.gflops * r.fps)
+        assert r.matmul_gflops_per_s == report.yardstick_gflops_per_s["fp32"]  # one size: its own yardstick
+        assert r.fraction_of_matmul == pytest.approx(r.effective_gflops_per_s / r.matmul_gflops_per_s)
+    assert set(report.yardstick_gflops_per_s) == {"fp32", "bf16"}
+    assert all(v > 0 for v in report.yardstick_gflops_per_s.values())
+
+
+def test_epe_filled_for_full_output_methods(report):
+    for r in report.records:
+        if r.output == "full" and r.median_s is not None:
+            assert r.epe is not None and math.isfinite(r.epe)
+        else:
+            assert r.epe is None
+    dis = next(r for r in report.records if r.method == "dis_ultrafast")
+    assert dis.epe < 3.0  # a plain shift is easy for DIS
+
+
+def test_json_markdown_and_plot(report, tmp_path):
+    bench.write_json(report, tmp_path / "b.json")
+    data = json.loads((tmp_path / "b.json").read_text())
+    assert set(data) == {"environment", "yardstick_gflops_per_s", "records"}
+    fields = {f.name for f in dataclasses.fields(bench.BenchRecord)}
+    assert {"method", "height", "width", "mode", "precision", "device", "median_s", "fps", "peak_mem_mb"} <= fields
+    assert all(set(rec) == fields for rec in data["records"])
+    assert data["environment"]["random_weights"] is True and data["environment"]["accuracy_dataset"]
+    md = report.markdown()
+    assert md.count("\n| neuflow |") == 4 and "not installed" in md and "Machine yardstick" in md
+    bench.plot_epe_vs_fps(report, tmp_path / "fig.png")
+    assert (tmp_path / "fig.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_plot_needs_epe(report, tmp_path):
+    empty = bench.BenchReport(records=[dataclasses.replace(r, epe=None) for r in report.records],
+                              yardstick_gflops_per_s={})
+    with pytest.raises(InputError, match="no record has both FPS and EPE"):
+        bench.plot_epe_vs_fps(empty, tmp_path / "fig.png")
+    assert not (tmp_path / "fig.png").exists()
+
+
+def test_max_batch_linear_extrapolation():
+    # peaks 300 MB at batch 1 and 500 MB at batch 2: 200 MB per item + 100 MB offset; 15 MB weights
+    assert bench.max_batch(300.0, 500.0, 15.0, 8192.0) == (8192 - 15 - 100) // 200
+    assert bench.max_batch(600.0, 1000.0, 15.0, 8192.0, batch=2) == (8192 - 15 - 200) // 200
+    assert bench.max_batch(5.0, 5.0, 15.0, 8192.0) is None
+
+
+def test_count_gflops_of_a_matmul():
+    a, b = torch.randn(4, 5), torch.randn(5, 6)
+    assert bench.count_gflops(lambda: torch.mm(a, b)) == pytest.approx(2 * 4 * 5 * 6 / 1e9)
+
+
+def test_bench_frames_are_a_shift():
+    img0, img1 = bench.bench_frames(40, 50, batch=2)
+    assert img0.shape == (2, 3, 40, 50) and torch.equal(img0[0], img0[1])
+    # img1(p + (3, 1)) = img0(p)
+    assert torch.equal(img1[..., 1:, 3:], img0[..., :-1, :-3])
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(modes=("video",)), r"unknown mode 'video'; expected one of pair, stream"),
+    (dict(precisions=("int8",)), r"unknown precision 'int8'"),
+    (dict(peers=("pwcnet",)), r"unknown peer 'pwcnet'"),
+    (dict(backends=("tensorrt",)), r"unknown backend 'tensorrt'"),
+    (dict(sizes=((16, 64),)), r"at least 32x32 \(H x W\), got 16x64"),
+    (dict(repeats=0), r"repeats must be >= 1"),
+    (dict(device="tpu"), r"device must be cpu or cuda"),
+])
+def test_exception_config(kwargs, match):
+    with pytest.raises(InputError, match=match):
+        bench.run_benchmark({"neuflow": neuflow.neuflow_test()}, bench.BenchConfig(**kwargs))
+
+
+# ---------------------------------------------------------------- CLIs
+
+def test_cli_bench_writes_outputs(tmp_path, capsys):
+    rc = main(["bench", "--sizes", "32x48", "--model", "neuflow_test", "--repeats", "1", "--warmup", "0",
+               "--threads", "1", "--peers", "dis_ultrafast", "--no-memory", "--no-yardstick", "--quiet",
+               "--accuracy-scale", "0.1", "--json", str(tmp_path / "b.json"), "--md", str(tmp_path / "b.md"),
+               "--plot", str(tmp_path / "b.png")])
+    assert rc == 0
+    out = capsys.readouterr()
+    assert "| neuflow | eager | 32×48 |" in out.out
+    if default_weights_path() is None:
+        assert "randomly initialised weights" in out.err
+    records = json.loads((tmp_path / "b.json").read_text())["records"]
+    assert [r["method"] for r in records] == ["neuflow", "dis_ultrafast"]
+    assert (tmp_path / "b.md").read_text().startswith("| method |") and (tmp_path / "b.png").stat().st_size > 0
+
+
+def test_cli_eval_synthetic(tmp_path, capsys):
+    pytest.importorskip("neuflow.data.synthetic")
+    weights = tmp_path / "tiny.pt"
+    save_weights(weights, neuflow.neuflow_test())
+    rc = main(["eval", "--dataset", "synthetic", "--count", "2", "--size", "48x64", "--weights", str(weights),
+               "--per-image", "--no-progress", "--json", str(tmp_path / "e.json"), "--csv", str(tmp_path / "e.csv")])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "| all |" in out and "| noc |" in out and "| occ |" in out and "| image | epe |" in out
+    data = json.loads((tmp_path / "e.json").read_text())
+    assert data["n_images"] == 2 and len(data["per_image"]) == 2 and data["settings"]["dataset"] == "synthetic"
+    rows = (tmp_path / "e.csv").read_text().splitlines()
+    assert rows[0].startswith("image,") and len(rows) == 4 and rows[-1].startswith("pooled,")
+
+
+def test_cli_eval_errors(tmp_path, capsys):
+    assert main(["eval", "--dataset", "sintel", "--weights", str(tmp_path / "none.pt")]) == 2
+    assert "checkpoint not found" in capsys.readouterr().err
+    weights = tmp_path / "tiny.pt"
+    save_weights(weights, neuflow.neuflow_test())
+    assert main(["eval", "--dataset", "sintel", "--weights", str(weights)]) == 2
+    assert "dataset 'sintel' needs --root" in capsys.readouterr().err
+    if default_weights_path() is None:
+        assert main(["eval", "--dataset", "motorcycle"]) == 2
+        assert "no bundled default weights" in capsys.readouterr().err
+
+
+def _write_sequence(folder_images, folder_flow, names, flow_ext=".flo"):
+    """Three frames of a texture moving by (2, 1) px per frame, with .flo ground truth."""
+    import cv2
+    from neuflow.io import write_flow
+    folder_images.mkdir(parents=True)
+    folder_flow.mkdir(parents=True)
+    img0, img1 = bench.bench_frames(40, 56)  # img1 is img0 shifted by (3, 1)
+    frames = [img0[0], img1[0], img0[0]]
+    for name, frame in zip(names, frames):
+        cv2.imwrite(str(folder_images / f"{name}.png"), frame.permute(1, 2, 0).flip(-1).byte().numpy())
+    flows = [np.stack([np.full((40, 56), 3.0), np.full((40, 56), 1.0)], -1).astype(np.float32),
+             np.stack([np.full((40, 56), -3.0), np.full((40, 56), -1.0)], -1).astype(np.float32)]
+    for name, flow in zip(names[:-1], flows):
+        write_flow(folder_flow / f"{name}{flow_ext}", flow)
+
+
+@pytest.mark.parametrize("dataset", ["folder", "sintel"])
+def test_cli_eval_fake_dataset_tree(tmp_path, capsys, dataset):
+    pytest.importorskip("neuflow.data.datasets")
+    if dataset == "folder":
+        _write_sequence(tmp_path / "images", tmp_path / "flow", ["0000", "0001", "0002"])
+    else:
+        _write_sequence(tmp_path / "training" / "clean" / "alley", tmp_path / "training" / "flow" / "alley",
+                        ["frame_0001", "frame_0002", "frame_0003"])
+    weights = tmp_path / "tiny.pt"
+    save_weights(weights, neuflow.neuflow_test())
+    rc = main(["eval", "--dataset", dataset, "--root", str(tmp_path), "--weights", str(weights), "--no-progress",
+               "--json", str(tmp_path / "e.json")])
+    assert rc == 0, capsys.readouterr().err
+    data = json.loads((tmp_path / "e.json").read_text())
+    assert data["n_images"] == 2 and data["metrics"]["n_pixels"] == 2 * 40 * 56
+    assert math.isfinite(data["metrics"]["epe"]) and data["settings"]["padding"] == "sintel"
+
+
+def test_prepared_backend_and_failure_notes():
+    pytest.importorskip("neuflow.precision")
+    config = bench.BenchConfig(sizes=((32, 48),), precisions=("bf16", "fp16"), backends=("prepared",), peers=(),
+                               memory=False, flops=False, yardstick=False, warmup=0, repeats=1)
+    report = bench.run_benchmark({"neuflow": neuflow.neuflow_test()}, config)
+    bf16, fp16 = report.records
+    assert bf16.backend == "prepared" and bf16.median_s is not None and bf16.note == ""
+    assert fp16.median_s is None and fp16.note.startswith("failed: ") and "fp16" in fp16.note
+    model, amp = bench.backend_model(neuflow.neuflow_test(), "prepared", "bf16")
+    assert amp == "fp32" and next(model.parameters()).dtype == torch.bfloat16
