@@ -1010,9 +1010,8 @@ def _(c, ctx, tmp_path, capsys):
     expect_cli(c, capsys, tmp_path, "train", "--config", tmp_path / "nope.yaml")
 
 
-@case("train-bad-yaml", "neuflow train", "--config: a file that is not valid YAML", "exit 2", "is not valid YAML",
-      xfail="train/config.py load_config puts PyYAML's multi-line error (with a caret picture) in the message, so "
-            "the CLI prints 7 lines")
+@case("train-bad-yaml", "neuflow train", "--config: a file that is not valid YAML", "exit 2",
+      "bad.yaml is not valid YAML: expected ',' or ']', but got '<stream end>' (line 2, column 1)")
 def _(c, ctx, tmp_path, capsys):
     (tmp_path / "bad.yaml").write_text("optim: [1, 2\n")
     expect_cli(c, capsys, tmp_path, "train", "--config", tmp_path / "bad.yaml")

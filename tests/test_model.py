@@ -280,3 +280,17 @@ def test_bad_output_option():
         model(img, img, output="half")
     with pytest.raises(ValueError, match="padding mode must be 'sintel' or 'kitti'"):
         model(img, img, padding="middle")
+
+
+def test_convex_upsample_channels_last_equals_default_layout():
+    from neuflow.models.upsample import convex_upsample
+
+    flow = torch.randn(2, 2, 5, 7) * 3
+    mask = torch.randn(2, 9 * 16, 5, 7)
+    expected = convex_upsample(flow, mask, 4)
+    got = convex_upsample(flow, mask.contiguous(memory_format=torch.channels_last), 4)
+    torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
+    # a constant flow stays constant (the weights are convex), times the factor
+    const = convex_upsample(torch.ones(1, 2, 5, 7), mask[:1].contiguous(memory_format=torch.channels_last), 4)
+    interior = const[..., 4:-4, 4:-4]
+    torch.testing.assert_close(interior, torch.full_like(interior, 4.0))

@@ -160,9 +160,6 @@ except NeuFlowError as exc:
 """
 
 
-@pytest.mark.xfail(strict=True, reason="train: an error raised in a data-loader worker comes back as torch's "
-                                       "multi-line 'Caught FileFormatError in DataLoader worker process 0.\\n"
-                                       "Original Traceback ...' message instead of the sample's one-line error")
 def test_failing_sample_in_a_worker_reports_its_path_in_one_line(tmp_path):
     """A worker process raises on one sample: the run stops (no hang) with that sample's one-line error."""
     proc = subprocess.run([sys.executable, "-c", _WORKER_CHILD, str(CONFIGS / "synthetic.yaml"), *RUN,

@@ -17,7 +17,7 @@ from typing import Sequence
 from ..errors import NeuFlowError
 
 # Subcommand modules, in the order ``neuflow --help`` lists them.
-_COMMANDS = ("demo",)
+_COMMANDS = ("demo", "infer", "export", "data", "eval", "bench", "train")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -73,17 +73,43 @@ class Backbone(nn.Module):
         self.block2_dd = DownDimBlock(2 * c, c)
 
     def forward(self, img: Tensor) -> tuple[Tensor, Tensor]:
-        x1_1 = self.block1_1(img)
-        img = F.avg_pool2d(img, 2, 2)  # 1/2
-        x1_2 = self.block1_2(img)
-        img = F.avg_pool2d(img, 2, 2)  # 1/4
-        x1_3 = self.block1_3(img)
-        img = F.avg_pool2d(img, 2, 2)  # 1/8
-        x1_4 = self.block1_4(img)
+        # image pyramid 1/1 .. 1/16, computed in float32 and cast for the convolutions
+        pyramid = [img.float()]
+        for _ in range(4):
+            pyramid.append(half_size(pyramid[-1]))
+        img1, img2, img4, img8, img16 = (as_conv_input(x, self.block1_1.conv1) for x in pyramid)
+
+        x1_1 = self.block1_1(img1)
+        x1_2 = self.block1_2(img2)
+        x1_3 = self.block1_3(img4)
+        x1_4 = self.block1_4(img8)
         x_s8 = self.block1_dd(torch.cat((x1_1, x1_2, x1_3, x1_4), dim=1))  # [B, C, H/8, W/8]
 
-        img = F.avg_pool2d(img, 2, 2)  # 1/16
-        x_s16 = self.block2(img)
+        x_s16 = self.block2(img16)
         x_s16 = self.block2_dd(torch.cat((self.block1_ds(x_s8), x_s16), dim=1))  # [B, C, H/16, W/16]
 
         return append_coordinate_channels(x_s8), append_coordinate_channels(x_s16)
+
+
+def half_size(img: Tensor) -> Tensor:
+    """2x2 average pooling (``F.avg_pool2d(img, 2, 2)``, which floors odd sides).
+
+    For even sides it is written as four strided slices, several times faster on CPU than
+    ``avg_pool2d`` for 3-channel images.
+
+    Shape:
+        ``[B, C, H, W] -> [B, C, H // 2, W // 2]``
+    """
+    h, w = img.shape[-2:]
+    if h % 2 or w % 2:
+        return F.avg_pool2d(img, 2, 2)
+    return (img[..., ::2, ::2] + img[..., 1::2, ::2] + img[..., ::2, 1::2] + img[..., 1::2, 1::2]) * 0.25
+
+
+def as_conv_input(x: Tensor, conv: nn.Conv2d) -> Tensor:
+    """``x`` in the dtype and memory layout of ``conv``'s weights (a no-op for a float32 model)."""
+    weight = conv.weight
+    x = x.to(weight.dtype)
+    if weight.is_contiguous(memory_format=torch.channels_last) and not weight.is_contiguous():
+        x = x.contiguous(memory_format=torch.channels_last)
+    return x

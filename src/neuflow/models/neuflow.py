@@ -14,7 +14,7 @@ from torch import Tensor
 from .._checks import check_image_pair
 from ..errors import InputError
 from .attention import CrossAttention, FlowAttention
-from .backbone import Backbone, ConvBlock
+from .backbone import Backbone, ConvBlock, as_conv_input
 from .geometry import bilinear_warp
 from .matching import global_correlation_softmax
 from .padding import Padding, PadMode
@@ -107,16 +107,17 @@ class NeuFlow(nn.Module):
     # ------------------------------------------------------------------ parts
 
     def _prepare(self, img: Tensor, padding: Padding) -> Tensor:
-        """Pad, normalise with the ImageNet statistics (in float32) and cast to the weights' dtype."""
+        """Pad and normalise with the ImageNet statistics, in float32."""
         weight = self.conv_s8.conv1.weight
         if img.device != weight.device:
             raise InputError(f"images are on {img.device} but the model is on {weight.device}; "
                              f"move them with .to({str(weight.device)!r})")
         img = padding.pad(img.float())
-        x = ((img / 255.0 - self.mean.float()) / self.std.float()).to(weight.dtype)
-        if weight.is_contiguous(memory_format=torch.channels_last) and not weight.is_contiguous():
-            x = x.contiguous(memory_format=torch.channels_last)  # match a channels-last model
-        return x
+        return (img / 255.0 - self.mean.float()) / self.std.float()
+
+    def _context(self, x: Tensor) -> Tensor:
+        """The convex upsampler's features of a prepared image 0."""
+        return self.conv_s8(as_conv_input(x, self.conv_s8.conv1))
 
     def encode(self, img: Tensor, *, padding: PadMode = "sintel", context: bool = True) -> FrameFeatures:
         """Run the per-frame part of the network (backbone, and the upsampler's context features).
@@ -134,7 +135,7 @@ class NeuFlow(nn.Module):
         pad = Padding.for_size(img.shape[-2], img.shape[-1], mode=padding)
         x = self._prepare(img, pad)
         s8, s16 = self.backbone(x)
-        return FrameFeatures(s8=s8, s16=s16, context=self.conv_s8(x) if context else None, padding=pad)
+        return FrameFeatures(s8=s8, s16=s16, context=self._context(x) if context else None, padding=pad)
 
     def decode(self, frame0: FrameFeatures, frame1: FrameFeatures, *, output: Output = "full") -> list[Tensor]:
         """Flow from the features of two frames; see :meth:`forward` for ``output``."""
@@ -202,12 +203,13 @@ class NeuFlow(nn.Module):
         else:
             # In eval mode BatchNorm uses running statistics, so one backbone call on both images
             # gives the same result with larger, faster convolutions.
-            both = self._encode(torch.cat((img0, img1)), padding=padding, context=False)
-            s8_0, s8_1 = both.s8.chunk(2)
-            s16_0, s16_1 = both.s16.chunk(2)
-            context = self.conv_s8(self._prepare(img0, both.padding)) if output != "s8" else None
-            frame0 = FrameFeatures(s8_0, s16_0, context, both.padding)
-            frame1 = FrameFeatures(s8_1, s16_1, None, both.padding)
+            pad = Padding.for_size(img0.shape[-2], img0.shape[-1], mode=padding)
+            x = self._prepare(torch.cat((img0, img1)), pad)
+            s8, s16 = self.backbone(x)
+            b = img0.shape[0]
+            context = self._context(x[:b]) if output != "s8" else None
+            frame0 = FrameFeatures(s8[:b], s16[:b], context, pad)
+            frame1 = FrameFeatures(s8[b:], s16[b:], None, pad)
         return self.decode(frame0, frame1, output=output)
 
 

@@ -1,0 +1,57 @@
+"""``neuflow train``: train or continue a run from a YAML config, or export a checkpoint to weights."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "train", help="train NeuFlow (single process, or with torchrun), or export a checkpoint",
+        description="Train NeuFlow v1 as a YAML config says (see configs/ and docs/training.md). "
+                    "Multi-process: torchrun --nproc_per_node N $(which neuflow) train --config ...",
+        epilog="examples:\n"
+               "  neuflow train --config configs/synthetic.yaml\n"
+               "  neuflow train --config configs/things.yaml --init neuflow_things.pth --set optim.lr=2e-4\n"
+               "  neuflow train --resume runs/default/checkpoints/step_00004000.pt\n"
+               "  neuflow train --export runs/default/checkpoints/best.pt -o weights.pt --card weights.md",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", help="YAML config (default: the config stored in the --resume checkpoint)")
+    parser.add_argument("--resume", metavar="PATH|auto",
+                        help="continue exactly from a training checkpoint, a run folder, or 'auto' (the latest "
+                             "checkpoint of the config's out_dir, if any)")
+    parser.add_argument("--init", metavar="WEIGHTS", help="start from these weights (official .pth accepted)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config entry, e.g. --set optim.lr=2e-4 (repeatable)")
+    parser.add_argument("--export", metavar="CHECKPOINT",
+                        help="instead of training: write this training checkpoint as inference weights")
+    parser.add_argument("-o", "--output", help="with --export: the weights file to write")
+    parser.add_argument("--card", help="with --export: also write a Markdown model card here")
+    parser.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from ..errors import InputError
+
+    if args.export is not None:
+        if not args.output:
+            raise InputError("--export needs -o/--output, the weights file to write")
+        from ..train.export import export_weights
+
+        meta = export_weights(args.export, args.output, card=args.card)
+        print(f"wrote {args.output} (step {meta['steps']})" + (f" and {args.card}" if args.card else ""))
+        return 0
+    from ..train import fit, load_config
+    from ..train.config import apply_overrides
+    from ..train.state import load_training_checkpoint, resolve_resume
+
+    overrides = list(args.overrides) + ([f"init={args.init}"] if args.init else [])
+    if args.config is not None:
+        cfg = load_config(args.config, overrides)
+    elif args.resume is not None and args.resume != "auto":
+        cfg = apply_overrides(load_training_checkpoint(resolve_resume(args.resume, "."))["config"], overrides)
+    else:
+        raise InputError("neuflow train needs --config FILE (or --resume CHECKPOINT, which holds its config)")
+    result = fit(cfg, resume=args.resume)
+    print(f"stopped at step {result.step} ({result.stopped}); last checkpoint {result.checkpoint}")
+    return 0 if result.stopped != "signal" else 130

@@ -1,0 +1,1 @@
+"""Datasets, augmentation and the procedural training-data generator."""

@@ -1,0 +1,417 @@
+"""Typed training configuration: frozen dataclasses, loaded from YAML, with dotted overrides.
+
+A configuration file mirrors :class:`TrainConfig`; every key is optional and unknown keys are
+errors. Command-line overrides use dotted paths, ``optim.lr=2e-4`` or ``data.crop=[256,320]``;
+their values are parsed as YAML and then converted to the field's type.
+
+Example:
+    >>> cfg = load_config(None, ["optim.lr=2e-4", "max_steps=10"])
+    >>> cfg.optim.lr, cfg.max_steps
+    (0.0002, 10)
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Mapping, Sequence
+
+import yaml
+
+from ..errors import FileFormatError, InputError, MissingFileError
+
+Precision = Literal["fp32", "bf16", "fp16"]
+BatchNormMode = Literal["batch", "frozen", "sync"]
+ScheduleKind = Literal["onecycle", "step", "constant"]
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Which network to train.
+
+    Attributes:
+        variant: ``"neuflow_v1"`` (official dimensions) or ``"neuflow_test"`` (tiny, for tests).
+        batch_norm: ``"batch"`` (batch statistics, as the official code), ``"frozen"`` (BatchNorm in
+            eval mode: running statistics, no updates; what fine-tuning usually wants, and the mode
+            in which a multi-process step equals a single-process one exactly), or ``"sync"``
+            (SyncBatchNorm across processes; CUDA only).
+    """
+
+    variant: Literal["neuflow_v1", "neuflow_test"] = "neuflow_v1"
+    batch_norm: BatchNormMode = "batch"
+
+
+@dataclass(frozen=True)
+class MixturePart:
+    """One part of a custom training mixture (``data.source: mixture``).
+
+    Attributes:
+        dataset: ``"chairs"``, ``"things"``, ``"sintel"``, ``"kitti"``, ``"hd1k"``, ``"folder"``
+            (:class:`neuflow.data.datasets.FolderFlowDataset`) or ``"synthetic"``.
+        times: repetitions in the mixture (the official mix uses 40x Sintel, 200x KITTI...).
+        path: its folder (default: the official folder name under ``data.root``; needed for
+            ``folder``).
+        pass_name: ``"clean"`` or ``"final"`` (things, sintel).
+        scale: log2 scale range of the augmentation.
+        flip: random flips.
+        length: ``synthetic`` only: number of scenes.
+    """
+
+    dataset: Literal["chairs", "things", "sintel", "kitti", "hd1k", "folder", "synthetic"]
+    times: int = 1
+    path: str | None = None
+    pass_name: Literal["clean", "final"] = "clean"
+    scale: tuple[float, float] = (-0.2, 0.6)
+    flip: bool = True
+    length: int = 10_000
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Training data.
+
+    Attributes:
+        source: ``"synthetic"`` (the procedural generator), a stage of the official recipe
+            (``"chairs"``, ``"things"``, ``"mixed"``, ``"kitti"``), built from ``root``, or
+            ``"mixture"``: the parts listed in ``mixture``.
+        mixture: the parts of a custom mixture, see :class:`MixturePart`.
+        root: folder holding the datasets of the stages (unused by ``synthetic``).
+        crop: training crop ``(H, W)``; for ``synthetic`` the generated size.
+        length: ``synthetic`` only: number of distinct training samples.
+        seed: seed of the sample order and of the per-sample augmentation seeds.
+        shuffle: draw a fresh permutation every epoch (False: in index order).
+        synthetic: overrides of :class:`neuflow.data.synthetic.SyntheticConfig` fields.
+        batch_size: samples per process and step.
+        num_workers: data-loading worker processes (0: in the training process).
+        sample_retries: when a sample raises, warn and use the next index, up to this many times
+            (0: the error ends the run).
+    """
+
+    source: Literal["synthetic", "chairs", "things", "mixed", "kitti", "mixture"] = "synthetic"
+    root: str = "datasets"
+    mixture: tuple[MixturePart, ...] = ()
+    crop: tuple[int, int] = (256, 320)
+    length: int = 10_000_000
+    seed: int = 0
+    shuffle: bool = True
+    synthetic: dict[str, Any] = field(default_factory=dict)
+    batch_size: int = 8
+    num_workers: int = 1
+    sample_retries: int = 0
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """AdamW and gradient clipping (official: lr 2e-4 in the README command, wd 1e-4, clip 1.0)."""
+
+    lr: float = 4e-4
+    weight_decay: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    eps: float = 1e-8
+    grad_clip: float = 1.0
+
+
+@dataclass(frozen=True)
+class ScheduleConfig:
+    """Learning-rate schedule, a pure function of the step (see :mod:`neuflow.train.schedule`).
+
+    Attributes:
+        kind: ``"onecycle"`` (linear warm-up from ``lr * warmup_start`` to ``lr`` over
+            ``warmup_steps``, then cosine annealing to ``lr * final`` at ``max_steps``),
+            ``"step"`` (official: ``lr * decay ** (validations // decay_every_validations)``),
+            or ``"constant"``.
+    """
+
+    kind: ScheduleKind = "onecycle"
+    warmup_steps: int = 500
+    warmup_start: float = 0.04
+    final: float = 0.01
+    decay: float = 0.7
+    decay_every_validations: int = 20
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """The official loss: weighted L1 on [bilinear 1/8 flow, convex flow], GT magnitude < max_flow."""
+
+    weights: tuple[float, ...] = (0.2, 1.0)
+    max_flow: float = 400.0
+
+
+@dataclass(frozen=True)
+class ValConfig:
+    """Validation during training (every ``every`` steps, on rank 0).
+
+    Attributes:
+        sets: names among ``"synthetic"`` (held-out generator split), ``"motorcycle"`` (the real
+            Middlebury pair, full size), ``"chairs"``, ``"things"``, ``"sintel"``, ``"kitti"``.
+        synthetic_count: images of the held-out synthetic split.
+        synthetic_size: their size ``(H, W)``.
+        synthetic_seed: their generator seed (the generator's "val" split never meets a training scene).
+        max_images: cap on the images of each dataset set (None: all).
+        best: metric whose minimum selects ``best.pt``, e.g. ``"motorcycle/epe"``.
+    """
+
+    every: int = 500
+    sets: tuple[str, ...] = ("synthetic",)
+    synthetic_count: int = 32
+    synthetic_size: tuple[int, int] = (256, 320)
+    synthetic_seed: int = 0
+    max_images: int | None = None
+    best: str = "synthetic/epe"
+
+
+@dataclass(frozen=True)
+class LogConfig:
+    """Logging: JSONL always, TensorBoard if installed, a tqdm progress bar."""
+
+    every: int = 20
+    tensorboard: bool = True
+    progress: bool = True
+    images_every_validation: bool = True
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything :func:`neuflow.train.fit` needs.
+
+    Attributes:
+        out_dir: run folder (checkpoints/, log.jsonl, tb/, config.yaml).
+        max_steps: total optimisation steps (the schedule's horizon).
+        stop_after_steps: end this invocation after this many steps (a job slot); resume later.
+        max_minutes: end this invocation after this much wall-clock time (checked every step).
+        checkpoint_every: steps between checkpoints (also after every validation).
+        keep_last: step checkpoints kept (plus ``best.pt`` and the final one).
+        precision: ``"fp32"``, ``"bf16"`` (autocast, CPU or CUDA) or ``"fp16"`` (autocast +
+            GradScaler, CUDA only).
+        device: ``"auto"`` (CUDA if available), ``"cpu"`` or ``"cuda"``.
+        threads: CPU threads for intra-op parallelism (None: torch's default).
+        seed: seed of the model initialisation.
+        init: weights to start from (any file :func:`neuflow.checkpoint.read_checkpoint` reads,
+            official ``.pth`` included), e.g. for fine-tuning; None: random initialisation.
+    """
+
+    out_dir: str = "runs/default"
+    max_steps: int = 100_000
+    stop_after_steps: int | None = None
+    max_minutes: float | None = None
+    checkpoint_every: int = 500
+    keep_last: int = 3
+    precision: Precision = "bf16"
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    threads: int | None = None
+    seed: int = 0
+    init: str | None = None
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    val: ValConfig = field(default_factory=ValConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+
+def _validate(cfg: TrainConfig) -> None:
+    positive = {"max_steps": cfg.max_steps, "checkpoint_every": cfg.checkpoint_every, "keep_last": cfg.keep_last,
+                "data.batch_size": cfg.data.batch_size, "data.length": cfg.data.length, "val.every": cfg.val.every,
+                "log.every": cfg.log.every}
+    for name, value in positive.items():
+        if value < 1:
+            raise InputError(f"config {name} must be >= 1, got {value}")
+    if cfg.stop_after_steps is not None and cfg.stop_after_steps < 1:
+        raise InputError(f"config stop_after_steps must be >= 1 or null, got {cfg.stop_after_steps}")
+    if cfg.data.sample_retries < 0:
+        raise InputError(f"config data.sample_retries must be >= 0, got {cfg.data.sample_retries}")
+    if cfg.data.num_workers < 0:
+        raise InputError(f"config data.num_workers must be >= 0, got {cfg.data.num_workers}")
+    for name, size in (("data.crop", cfg.data.crop), ("val.synthetic_size", cfg.val.synthetic_size)):
+        if min(size) < 32:
+            raise InputError(f"config {name} must be at least 32x32 (the model's minimum), got {list(size)}")
+    if (cfg.data.source == "mixture") != bool(cfg.data.mixture):
+        raise InputError("config data.mixture lists the parts of data.source 'mixture' (and only then); got source "
+                         f"{cfg.data.source!r} with {len(cfg.data.mixture)} mixture parts")
+    if cfg.optim.lr <= 0:
+        raise InputError(f"config optim.lr must be > 0, got {cfg.optim.lr}")
+    if len(cfg.loss.weights) != 2:
+        raise InputError(f"config loss.weights needs 2 weights (bilinear 1/8 flow, convex flow), "
+                         f"got {list(cfg.loss.weights)}")
+    known_sets = ("synthetic", "motorcycle", "chairs", "things", "sintel", "kitti")
+    for name in cfg.val.sets:
+        if name not in known_sets:
+            raise InputError(f"config val.sets: unknown set {name!r}; known: {', '.join(known_sets)}")
+
+
+# ------------------------------------------------------------------------------------ conversion
+
+def _convert(value: Any, tp: Any, where: str) -> Any:
+    """Convert a YAML value to the annotated type ``tp`` (raise InputError naming ``where``)."""
+    origin = typing.get_origin(tp)
+    if tp is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        options = typing.get_args(tp)
+        if value is None and type(None) in options:
+            return None
+        errors = []
+        for option in options:
+            if option is type(None):
+                continue
+            try:
+                return _convert(value, option, where)
+            except InputError as exc:
+                errors.append(str(exc))
+        raise InputError(errors[0] if errors else f"{where}: cannot convert {value!r}")
+    if origin is Literal:
+        choices = typing.get_args(tp)
+        if value not in choices:
+            raise InputError(f"{where} must be one of {', '.join(map(repr, choices))}, got {value!r}")
+        return value
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, Mapping):
+            raise InputError(f"{where} must be a mapping of {tp.__name__} fields, got {value!r}")
+        return _build(tp, value, where)
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise InputError(f"{where} must be a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise InputError(f"{where} must have {len(args)} entries, got {list(value)}")
+        return tuple(_convert(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    if origin is dict:
+        if not isinstance(value, Mapping):
+            raise InputError(f"{where} must be a mapping, got {value!r}")
+        return dict(value)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise InputError(f"{where} must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise InputError(f"{where} must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool):
+            raise InputError(f"{where} must be a number, got {value!r}")
+        try:
+            return float(value)  # YAML 1.1 reads "2e-4" as a string
+        except (TypeError, ValueError):
+            raise InputError(f"{where} must be a number, got {value!r}") from None
+    if tp is str:
+        if not isinstance(value, str):
+            raise InputError(f"{where} must be a string, got {value!r}")
+        return value
+    raise InputError(f"{where}: unsupported config type {tp}")
+
+
+def _build(cls: type, values: Mapping[str, Any], where: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = [k for k in values if k not in names]
+    if unknown:
+        prefix = f"{where}." if where else ""
+        raise InputError(f"unknown config key {prefix}{unknown[0]}; known keys{' of ' + where if where else ''}: "
+                         f"{', '.join(names)}")
+    kwargs = {k: _convert(v, hints[k], f"{where}.{k}" if where else k) for k, v in values.items()}
+    return cls(**kwargs)
+
+
+def config_from_dict(values: Mapping[str, Any]) -> TrainConfig:
+    """Build a :class:`TrainConfig` from a nested mapping (missing keys take their defaults)."""
+    return _build(TrainConfig, values, "")
+
+
+def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
+    """Plain nested dict (lists for tuples) that :func:`config_from_dict` reads back."""
+
+    def plain(obj: Any) -> Any:
+        if isinstance(obj, (list, tuple)):
+            return [plain(v) for v in obj]
+        if isinstance(obj, dict):
+            return {k: plain(v) for k, v in obj.items()}
+        return obj
+
+    return plain(dataclasses.asdict(cfg))
+
+
+def _set_dotted(tree: dict[str, Any], key: str, value: Any) -> None:
+    parts = key.split(".")
+    node = tree
+    for part in parts[:-1]:
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise InputError(f"override {key}: {part} is not a section")
+        node = child
+    node[parts[-1]] = value
+
+
+def _yaml_problem(exc: yaml.YAMLError) -> str:
+    """PyYAML's error in one line: the problem and where (its message draws a multi-line caret picture)."""
+    problem = getattr(exc, "problem", None)
+    mark = getattr(exc, "problem_mark", None)
+    if problem and mark is not None:
+        return f"{problem} (line {mark.line + 1}, column {mark.column + 1})"
+    return " ".join(str(exc).split())
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``"optim.lr=2e-4"`` -> ``("optim.lr", "2e-4")``; the value is parsed as YAML."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise InputError(f"override {text!r} must look like section.key=value (e.g. optim.lr=2e-4)")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError as exc:
+        raise InputError(f"override {text!r}: value is not valid YAML: {_yaml_problem(exc)}") from None
+    return key.strip(), value
+
+
+def load_config(path: str | os.PathLike | None, overrides: Sequence[str] = ()) -> TrainConfig:
+    """Read a YAML config (None: all defaults) and apply ``key=value`` overrides.
+
+    Raises:
+        MissingFileError: ``path`` does not exist.
+        FileFormatError: the file is not a YAML mapping.
+        InputError: unknown key, or a value of the wrong type.
+    """
+    tree: dict[str, Any] = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise MissingFileError(f"config file not found: {path}")
+        try:
+            loaded = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as exc:
+            raise FileFormatError(f"{path} is not valid YAML: {_yaml_problem(exc)}") from None
+        if loaded is not None and not isinstance(loaded, dict):
+            raise FileFormatError(f"{path} must hold a YAML mapping of config sections, got {type(loaded).__name__}")
+        tree = loaded or {}
+    try:
+        return apply_overrides(tree, overrides)
+    except InputError as exc:
+        raise InputError(f"{path or 'config'}: {exc}") from None
+
+
+def apply_overrides(tree: Mapping[str, Any], overrides: Sequence[str] = ()) -> TrainConfig:
+    """A :class:`TrainConfig` from a nested mapping (e.g. a checkpoint's config) and ``key=value`` overrides."""
+    tree = copy.deepcopy(dict(tree))
+    for text in overrides:
+        key, value = parse_override(text)
+        _set_dotted(tree, key, value)
+    return config_from_dict(tree)
+
+
+def save_config(cfg: TrainConfig, path: str | os.PathLike) -> None:
+    """Write ``cfg`` as YAML, atomically."""
+    from .._fileio import atomic_write_bytes
+
+    atomic_write_bytes(path, yaml.safe_dump(config_to_dict(cfg), sort_keys=False).encode())

@@ -1,0 +1,82 @@
+"""Turn a training checkpoint into slim inference weights with a model card."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from .._fileio import atomic_write_bytes
+from ..checkpoint import load_state_dict_checked, save_weights
+from ..errors import CheckpointError
+from ..models import NeuFlow
+from .state import load_training_checkpoint
+
+
+def weights_meta(ckpt: dict[str, Any], source: str) -> dict[str, Any]:
+    """The ``meta`` stored with exported weights: provenance, training length, metrics."""
+    config = ckpt["config"]
+    return {
+        "source_checkpoint": source,
+        "steps": int(ckpt["step"]),
+        "wall_time_h": round(float(ckpt.get("elapsed_s", 0.0)) / 3600.0, 3),
+        "train_data": config.get("data", {}),
+        "precision": config.get("precision"),
+        "optim": config.get("optim", {}),
+        "schedule": config.get("schedule", {}),
+        "max_steps": config.get("max_steps"),
+        "validation": dict(ckpt.get("last_val") or {}),
+        "best": dict(ckpt.get("best") or {}),
+        "train_config": config,
+    }
+
+
+def model_card(meta: dict[str, Any], *, title: str) -> str:
+    """A short Markdown model card from :func:`weights_meta`."""
+    data = meta["train_data"]
+    lines = [
+        f"# {title}", "",
+        "NeuFlow v1 weights exported from a `neuflow train` checkpoint.", "",
+        "| field | value |", "| --- | --- |",
+        f"| source checkpoint | `{meta['source_checkpoint']}` |",
+        f"| training data | {data.get('source')} (crop {data.get('crop')}, batch {data.get('batch_size')}, "
+        f"seed {data.get('seed')}) |",
+        f"| steps | {meta['steps']} of {meta['max_steps']} |",
+        f"| wall time | {meta['wall_time_h']} h |",
+        f"| precision | {meta['precision']} |",
+        f"| optimiser | AdamW lr {meta['optim'].get('lr')}, wd {meta['optim'].get('weight_decay')}, "
+        f"clip {meta['optim'].get('grad_clip')} |",
+        f"| schedule | {meta['schedule'].get('kind')} |",
+        "", "## Validation at the last checkpoint", "",
+        "| metric | value |", "| --- | --- |",
+    ]
+    lines += [f"| {k} | {v:.4f} |" for k, v in sorted(meta["validation"].items()) if isinstance(v, (int, float))]
+    lines += ["", "EPE in pixels, outliers in percent (names as in `neuflow.metrics`).", "",
+              "## Continue training", "",
+              f"    neuflow train --resume {meta['source_checkpoint']}", ""]
+    return "\n".join(lines)
+
+
+def export_weights(checkpoint: str | os.PathLike, output: str | os.PathLike, *,
+                   card: str | os.PathLike | None = None) -> dict[str, Any]:
+    """Write the model of a training checkpoint as inference weights (and optionally a model card).
+
+    Args:
+        checkpoint: a training checkpoint (``step_*.pt`` or ``best.pt``).
+        output: the weights file (loadable by :func:`neuflow.checkpoint.load_model`).
+        card: where to write the Markdown model card (None: no card).
+
+    Returns:
+        the ``meta`` dict stored in the weights.
+    """
+    ckpt = load_training_checkpoint(checkpoint)
+    try:
+        model = NeuFlow(**ckpt["model_config"])
+    except TypeError as exc:
+        raise CheckpointError(f"{checkpoint}: bad model_config {ckpt['model_config']}: {exc}") from exc
+    load_state_dict_checked(model, ckpt["model"], source=str(checkpoint))
+    meta = weights_meta(ckpt, str(checkpoint))
+    save_weights(output, model, meta=meta)
+    if card is not None:
+        atomic_write_bytes(card, model_card(meta, title=Path(output).name).encode())
+    return meta

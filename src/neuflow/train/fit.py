@@ -1,0 +1,284 @@
+"""The training loop: :func:`fit` runs (or continues) one training run described by a TrainConfig."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+import torch
+import torch.nn as nn
+from torch.nn.parallel import DistributedDataParallel
+
+from ..checkpoint import load_state_dict_checked, read_checkpoint
+from ..errors import InputError
+from ..evaluate import autocast
+from ..models import NeuFlow, neuflow_test, neuflow_v1
+from . import distributed as dist_utils
+from .config import TrainConfig, config_to_dict, save_config
+from .data import build_loader, build_train_dataset, build_val_sets, next_batch
+from .logger import RunLogger
+from .loss import flow_loss
+from .schedule import build_scheduler
+from .state import (load_training_checkpoint, prune_step_checkpoints, resolve_resume, rng_state,
+                    save_training_checkpoint, set_rng_state, step_checkpoint_path)
+from .validate import validate
+
+_VARIANTS = {"neuflow_v1": neuflow_v1, "neuflow_test": neuflow_test}
+
+
+@dataclass
+class FitResult:
+    """What :func:`fit` did in this invocation.
+
+    Attributes:
+        start_step: step the invocation started from (0, or the resumed checkpoint's step).
+        step: steps done at the end.
+        losses: training loss of every step of this invocation (this rank's batch), in order.
+        last_val: latest validation metrics ``{"<set>/<metric>": value}``.
+        checkpoint: the last checkpoint written.
+        stopped: why it ended: ``"max_steps"``, ``"stop_after_steps"``, ``"max_minutes"`` or ``"signal"``.
+        model: the trained network (bare, not wrapped; in train mode).
+    """
+
+    start_step: int
+    step: int
+    losses: list[float] = field(default_factory=list)
+    last_val: dict[str, float] = field(default_factory=dict)
+    checkpoint: Path | None = None
+    stopped: str = "max_steps"
+    model: NeuFlow | None = None
+
+
+def build_model(cfg: TrainConfig) -> NeuFlow:
+    """The configured NeuFlow variant, initialised from ``cfg.seed`` (and ``cfg.init`` weights)."""
+    torch.manual_seed(cfg.seed)
+    model = _VARIANTS[cfg.model.variant]()
+    if cfg.init is not None:
+        load_state_dict_checked(model, read_checkpoint(cfg.init)["model"], source=str(cfg.init))
+    return model
+
+
+def set_train_mode(model: nn.Module, batch_norm: str) -> None:
+    """``model.train()``, with BatchNorm layers kept in eval mode when ``batch_norm == "frozen"``."""
+    model.train()
+    if batch_norm == "frozen":
+        for m in model.modules():
+            if isinstance(m, nn.modules.batchnorm._BatchNorm):
+                m.eval()
+
+
+@contextlib.contextmanager
+def _stop_signals() -> Iterator[list[int]]:
+    """Record SIGTERM/SIGINT instead of dying, so the loop can checkpoint first (a second one kills)."""
+    received: list[int] = []
+    if not _in_main_thread():
+        yield received
+        return
+
+    def handler(signum: int, _frame: Any) -> None:
+        received.append(signum)
+        signal.signal(signum, previous[signum])
+
+    previous = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    for s in previous:
+        signal.signal(s, handler)
+    try:
+        yield received
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _in_main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def _check_precision(cfg: TrainConfig, device: torch.device) -> None:
+    if cfg.precision == "fp16" and device.type != "cuda":
+        raise InputError("config precision 'fp16' needs a CUDA device (fp16 autocast with a GradScaler); "
+                         "on CPU use 'bf16' or 'fp32'")
+    if cfg.model.batch_norm == "sync" and device.type != "cuda":
+        raise InputError("config model.batch_norm 'sync' (SyncBatchNorm) needs CUDA; on CPU use 'batch' or 'frozen'")
+
+
+def _apply_optim_config(optimizer: torch.optim.Optimizer, scheduler: torch.optim.lr_scheduler.LambdaLR,
+                        cfg: TrainConfig, step: int) -> None:
+    """After loading states: the config's optimiser settings win (so a resumed run can change lr or wd).
+
+    With an unchanged config this recomputes exactly what the loaded states hold.
+    """
+    scheduler.base_lrs = [cfg.optim.lr for _ in optimizer.param_groups]
+    for group, factor in zip(optimizer.param_groups, [lr(step) for lr in scheduler.lr_lambdas]):
+        group.update(lr=cfg.optim.lr * factor, initial_lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay,
+                     betas=cfg.optim.betas, eps=cfg.optim.eps)
+
+
+def fit(cfg: TrainConfig, *, resume: str | os.PathLike | None = None) -> FitResult:
+    """Train (or continue training) as ``cfg`` says; checkpoints and logs go to ``cfg.out_dir``.
+
+    Args:
+        cfg: the run's configuration.
+        resume: a training checkpoint to continue from exactly (model, optimizer, scheduler, grad
+            scaler, RNG states, sampler position), a run folder (its latest checkpoint), or
+            ``"auto"`` (the latest checkpoint of ``cfg.out_dir`` if there is one, else a new run).
+
+    Returns:
+        :class:`FitResult` of this invocation.
+
+    Example:
+        >>> from neuflow.train import load_config
+        >>> cfg = load_config("configs/synthetic.yaml", ["max_steps=10"])  # doctest: +SKIP
+        >>> fit(cfg).step  # doctest: +SKIP
+        10
+    """
+    info = dist_utils.setup(cfg.device)
+    try:
+        return _fit(cfg, info, resume)
+    finally:
+        dist_utils.teardown(info)
+
+
+def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike | None) -> FitResult:
+    _check_precision(cfg, info.device)
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
+    run_dir = Path(cfg.out_dir)
+    ckpt_path = resolve_resume(resume, run_dir)
+    ckpt = load_training_checkpoint(ckpt_path) if ckpt_path is not None else None
+
+    model = build_model(cfg).to(info.device)
+    if ckpt is not None:
+        load_state_dict_checked(model, ckpt["model"], source=str(ckpt_path))
+    if cfg.model.batch_norm == "sync" and info.enabled:
+        model = nn.SyncBatchNorm.convert_sync_batchnorm(model)
+    net: nn.Module = model
+    if info.enabled:  # gradients are all-reduced by this wrapper: it must stay in place (spec 7.2 bug)
+        net = DistributedDataParallel(model, device_ids=[info.device.index] if info.device.type == "cuda" else None)
+    params = [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(params, lr=cfg.optim.lr, betas=cfg.optim.betas, eps=cfg.optim.eps,
+                                  weight_decay=cfg.optim.weight_decay)
+    scheduler = build_scheduler(optimizer, cfg.schedule, max_steps=cfg.max_steps, val_every=cfg.val.every)
+    scaler = torch.amp.GradScaler(info.device.type, enabled=cfg.precision == "fp16")
+    step, elapsed, best, last_val = 0, 0.0, {"metric": cfg.val.best, "value": None}, {}
+    if ckpt is not None:
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scheduler.load_state_dict(ckpt["scheduler"])
+        scaler.load_state_dict(ckpt["scaler"])
+        step, elapsed = int(ckpt["step"]), float(ckpt.get("elapsed_s", 0.0))
+        _apply_optim_config(optimizer, scheduler, cfg, step)
+        if (ckpt.get("best") or {}).get("metric") == cfg.val.best:  # else the config picks by another metric now
+            best = dict(ckpt["best"])
+        last_val = dict(ckpt.get("last_val") or {})
+        if info.is_main:
+            set_rng_state(ckpt["rng"])
+
+    train_set = build_train_dataset(cfg.data)
+    val_sets = build_val_sets(cfg.val, cfg.data) if info.is_main else {}
+    loader = build_loader(train_set, cfg.data, rank=info.rank, world_size=info.world_size, start_step=step)
+    logger = None
+    if info.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        save_config(cfg, run_dir / "config.yaml")
+        logger = RunLogger(run_dir, start_step=step, max_steps=cfg.max_steps, tensorboard=cfg.log.tensorboard,
+                           progress=cfg.log.progress)
+        logger.row("start", step, {"resumed_from": str(ckpt_path) if ckpt_path else None,
+                                   "world_size": info.world_size, "device": str(info.device),
+                                   "threads": torch.get_num_threads(), "config": config_to_dict(cfg)})
+
+    def checkpoint(path: Path) -> None:
+        save_training_checkpoint(path, {
+            "model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+            "model_config": dict(model.config), "optimizer": optimizer.state_dict(),
+            "scheduler": scheduler.state_dict(), "scaler": scaler.state_dict(), "step": step,
+            "rng": rng_state(), "sampler": {"step": step, "samples_seen": step * info.world_size * cfg.data.batch_size},
+            "config": config_to_dict(cfg), "best": best, "elapsed_s": elapsed + (time.monotonic() - t0),
+            "last_val": last_val})
+
+    result = FitResult(start_step=step, step=step, last_val=last_val, stopped="error")
+    t0 = time.monotonic()
+    window = {"loss": 0.0, "epe": 0.0, "n": 0, "t": time.monotonic()}
+    set_train_mode(net, cfg.model.batch_norm)
+    batches = iter(loader)
+    try:
+        with _stop_signals() as signals:
+            while step < cfg.max_steps:
+                img0, img1, flow, valid = (t.to(info.device, non_blocking=True) for t in next_batch(batches))
+                with autocast(cfg.precision, info.device):
+                    preds = net(img0, img1)
+                loss, metrics = flow_loss(preds, flow, valid, weights=cfg.loss.weights, max_flow=cfg.loss.max_flow)
+                optimizer.zero_grad(set_to_none=True)
+                scaler.scale(loss).backward()
+                scaler.unscale_(optimizer)
+                grad_norm = float(torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip))
+                if math.isfinite(grad_norm) or scaler.is_enabled():  # the scaler skips non-finite steps itself
+                    scaler.step(optimizer)
+                scaler.update()
+                scheduler.step()
+                step += 1
+                loss_value = loss.item()
+                result.losses.append(loss_value)
+                window["loss"] += loss_value
+                window["epe"] += metrics["epe"] if math.isfinite(metrics["epe"]) else 0.0
+                window["n"] += 1
+
+                if step % cfg.log.every == 0 or step == cfg.max_steps:
+                    mean_loss, mean_epe = dist_utils.mean_over_ranks(
+                        [window["loss"] / window["n"], window["epe"] / window["n"]], info)
+                    now = time.monotonic()
+                    speed = window["n"] / max(now - window["t"], 1e-9)
+                    if logger is not None:
+                        lr = optimizer.param_groups[0]["lr"]
+                        logger.row("train", step, {"loss": mean_loss, "epe": mean_epe, "lr": lr,
+                                                   "grad_norm": grad_norm, "steps_per_s": speed,
+                                                   "img_per_s": speed * cfg.data.batch_size * info.world_size,
+                                                   "elapsed_s": elapsed + now - t0})
+                        logger.progress(step, {"loss": f"{mean_loss:.3f}", "epe": f"{mean_epe:.2f}",
+                                               "lr": f"{lr:.2e}", "it/s": f"{speed:.2f}"})
+                    window = {"loss": 0.0, "epe": 0.0, "n": 0, "t": time.monotonic()}
+
+                validated = step % cfg.val.every == 0 or step == cfg.max_steps
+                if validated and logger is not None and val_sets:
+                    last_val, pictures = validate(model, val_sets, images=logger.tb is not None
+                                                  and cfg.log.images_every_validation)
+                    set_train_mode(net, cfg.model.batch_norm)
+                    result.last_val = last_val
+                    logger.row("val", step, last_val)
+                    for name, pics in pictures.items():
+                        logger.images(f"val/{name}", step, pics)
+                    logger.message(f"step {step}: " + ", ".join(f"{k} {v:.3f}" for k, v in last_val.items()))
+                    value = last_val.get(cfg.val.best)
+                    if value is not None and math.isfinite(value) and (best["value"] is None or value < best["value"]):
+                        best = {"metric": cfg.val.best, "value": value, "step": step}
+                        checkpoint(run_dir / "checkpoints" / "best.pt")
+                if validated:
+                    dist_utils.barrier(info)
+
+                done_slot = cfg.stop_after_steps is not None and step - result.start_step >= cfg.stop_after_steps
+                out_of_time = cfg.max_minutes is not None and time.monotonic() - t0 >= 60.0 * cfg.max_minutes
+                stop = dist_utils.any_rank(bool(signals) or done_slot or out_of_time, info)
+                if info.is_main and (stop or validated or step % cfg.checkpoint_every == 0 or step == cfg.max_steps):
+                    result.checkpoint = step_checkpoint_path(run_dir, step)
+                    checkpoint(result.checkpoint)
+                    prune_step_checkpoints(run_dir, cfg.keep_last)
+                if stop:
+                    result.stopped = "signal" if signals else "stop_after_steps" if done_slot else "max_minutes"
+                    if logger is not None:
+                        logger.message(f"stopping at step {step} ({result.stopped}); checkpoint {result.checkpoint}")
+                    break
+            else:
+                result.stopped = "max_steps"
+    finally:
+        if logger is not None:
+            logger.row("end", step, {"stopped": result.stopped, "elapsed_s": elapsed + time.monotonic() - t0})
+            logger.close()
+    result.step = step
+    result.model = model
+    return result

@@ -1,0 +1,99 @@
+"""Run logging on rank 0: a JSONL file (always), TensorBoard (if installed) and a tqdm bar."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from .._fileio import atomic_write_bytes
+
+
+def _clean(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def truncate_jsonl(path: Path, step: int) -> None:
+    """Drop rows logged after ``step`` (a resumed run redoes those steps)."""
+    if not path.is_file():
+        return
+    kept = []
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:  # a line cut by a kill
+            continue
+        if int(row.get("step", 0)) <= step:
+            kept.append(line)
+    atomic_write_bytes(path, ("\n".join(kept) + "\n" if kept else "").encode())
+
+
+class RunLogger:
+    """Writes ``log.jsonl`` rows, TensorBoard scalars/images and the progress bar.
+
+    Args:
+        run_dir: the run folder (``log.jsonl`` and ``tb/`` go there).
+        start_step, max_steps: the progress bar's range.
+        tensorboard: try to log to TensorBoard (a note is printed if it is not installed).
+        progress: show the tqdm bar (stderr; refreshed at most every 30 s when not a terminal).
+    """
+
+    def __init__(self, run_dir: str | os.PathLike, *, start_step: int, max_steps: int, tensorboard: bool = True,
+                 progress: bool = True) -> None:
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.jsonl_path = self.run_dir / "log.jsonl"
+        truncate_jsonl(self.jsonl_path, start_step)
+        self._jsonl = open(self.jsonl_path, "a", buffering=1)
+        self.tb = None
+        if tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:
+                print("neuflow train: note: tensorboard is not installed, logging to log.jsonl only "
+                      "(pip install 'neuflow[train]')", file=sys.stderr)
+            else:
+                self.tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=start_step or None)
+        interactive = sys.stderr.isatty()
+        self.bar = tqdm(total=max_steps, initial=start_step, desc="train", unit="step", dynamic_ncols=True,
+                        disable=not progress, mininterval=0.5 if interactive else 30.0, file=sys.stderr)
+
+    def row(self, kind: str, step: int, values: dict[str, Any]) -> None:
+        """Append one JSONL row ``{"kind", "step", "time", **values}`` and the TensorBoard scalars."""
+        record = {"kind": kind, "step": step, "time": round(time.time(), 3),
+                  **{k: _clean(v) for k, v in values.items()}}
+        self._jsonl.write(json.dumps(record) + "\n")
+        if self.tb is not None:
+            for k, v in values.items():
+                if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
+                    self.tb.add_scalar(f"{kind}/{k}", v, step)
+
+    def images(self, tag: str, step: int, images: dict[str, np.ndarray]) -> None:
+        """TensorBoard images (uint8 ``[H, W, 3]``) under ``tag/name``."""
+        if self.tb is not None:
+            for name, image in images.items():
+                self.tb.add_image(f"{tag}/{name}", image, step, dataformats="HWC")
+
+    def progress(self, step: int, postfix: dict[str, str]) -> None:
+        """Move the bar to ``step`` and show ``postfix``."""
+        self.bar.update(step - self.bar.n)
+        self.bar.set_postfix(postfix, refresh=False)
+
+    def message(self, text: str) -> None:
+        """A line on stderr that does not break the bar."""
+        self.bar.write(text, file=sys.stderr)
+
+    def close(self) -> None:
+        self.bar.close()
+        self._jsonl.close()
+        if self.tb is not None:
+            self.tb.close()
