@@ -49,13 +49,13 @@ class ConstantFlow(nn.Module):
 
 def test_estimate_flow_shape_and_input_kinds(model, frames):
     a, b = frames[:2]
-    flow = estimate_flow(a, b, model=model, device="cpu")
+    flow = estimate_flow(a, b, model=model, precision="fp32", device="cpu")
     assert flow.shape == (64, 96, 2) and flow.dtype == np.float32 and np.isfinite(flow).all()
     chw = [torch.from_numpy(x).permute(2, 0, 1) for x in (a, b)]
-    np.testing.assert_allclose(estimate_flow(*chw, model=model), flow, atol=1e-5)  # uint8 [3, H, W]
+    np.testing.assert_allclose(estimate_flow(*chw, model=model, precision="fp32"), flow, atol=1e-5)  # uint8 [3, H, W]
     batched = [x.float().unsqueeze(0) for x in chw]
-    np.testing.assert_allclose(estimate_flow(*batched, model=model), flow, atol=1e-5)  # float [1, 3, H, W]
-    np.testing.assert_allclose(estimate_flow(a.astype(np.float32), b, model=model), flow, atol=1e-5)
+    np.testing.assert_allclose(estimate_flow(*batched, model=model, precision="fp32"), flow, atol=1e-5)  # float [1, 3, H, W]
+    np.testing.assert_allclose(estimate_flow(a.astype(np.float32), b, model=model, precision="fp32"), flow, atol=1e-5)
     with torch.inference_mode():
         direct = model(*batched)[-1][0].permute(1, 2, 0).numpy()
     np.testing.assert_allclose(flow, direct, atol=1e-5)
@@ -64,9 +64,9 @@ def test_estimate_flow_shape_and_input_kinds(model, frames):
 def test_train_mode_model_is_run_in_eval_and_restored(frames):
     torch.manual_seed(0)
     m = neuflow.neuflow_test().train()
-    flow = estimate_flow(frames[0], frames[1], model=m)
+    flow = estimate_flow(frames[0], frames[1], model=m, precision="fp32")
     assert m.training
-    np.testing.assert_allclose(flow, estimate_flow(frames[0], frames[1], model=m.eval()), atol=1e-5)
+    np.testing.assert_allclose(flow, estimate_flow(frames[0], frames[1], model=m.eval(), precision="fp32"), atol=1e-5)
 
 
 @pytest.mark.parametrize("kw, net_size, expected", [
@@ -77,7 +77,7 @@ def test_train_mode_model_is_run_in_eval_and_restored(frames):
 ], ids=["scale", "max_side", "max_side-no-enlarge", "upscale"])
 def test_resizing_runs_smaller_and_rescales_the_flow(frames, kw, net_size, expected):
     m = ConstantFlow()
-    flow = estimate_flow(frames[0], frames[1], model=m, **kw)
+    flow = estimate_flow(frames[0], frames[1], model=m, precision="fp32", **kw)
     assert m.sizes == [net_size]
     assert flow.shape == (64, 96, 2)
     np.testing.assert_allclose(flow[..., 0], expected[0], rtol=1e-5)
@@ -85,12 +85,12 @@ def test_resizing_runs_smaller_and_rescales_the_flow(frames, kw, net_size, expec
 
 
 def test_resized_real_model_returns_input_resolution(model, frames):
-    flow = estimate_flow(frames[0], frames[1], model=model, max_side=48)
+    flow = estimate_flow(frames[0], frames[1], model=model, precision="fp32", max_side=48)
     assert flow.shape == (64, 96, 2)
 
 
 def test_s8_output_is_the_bilinear_one_eighth_flow(model, frames):
-    flow = estimate_flow(frames[0], frames[1], model=model, output="s8")
+    flow = estimate_flow(frames[0], frames[1], model=model, precision="fp32", output="s8")
     x = [torch.from_numpy(f).permute(2, 0, 1).unsqueeze(0).float() for f in frames[:2]]
     with torch.inference_mode():
         s8 = model(*x, output="s8")[0]  # [1, 2, 8, 12] in 1/8 pixels (64x96 needs no padding)
@@ -104,8 +104,8 @@ def test_s8_output_is_the_bilinear_one_eighth_flow(model, frames):
 @pytest.mark.parametrize("kw", [dict(), dict(output="s8"), dict(max_side=48), dict(padding="kitti")],
                          ids=["full", "s8", "resized", "kitti"])
 def test_stream_equals_two_frame_flows(model, frames, kw):
-    pairs = [estimate_flow(frames[i], frames[i + 1], model=model, **kw) for i in range(len(frames) - 1)]
-    stream = FlowStream(model, **kw)
+    pairs = [estimate_flow(frames[i], frames[i + 1], model=model, precision="fp32", **kw) for i in range(len(frames) - 1)]
+    stream = FlowStream(model, precision="fp32", **kw)
     assert stream.push(frames[0]) is None
     one_by_one = [stream.push(f) for f in frames[1:]]
     stream.reset()
@@ -126,7 +126,7 @@ def test_stream_encodes_each_frame_once(model, frames):
 
     model.encode = counting
     try:
-        stream = FlowStream(model)
+        stream = FlowStream(model, precision="fp32")
         for f in frames:
             stream.push(f)
     finally:

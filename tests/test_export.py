@@ -61,7 +61,7 @@ def test_static_export_checks_and_matches_pytorch(static_onnx, model, pair):
     onnx_model = OnnxFlowModel(path)
     assert onnx_model.input_size == (48, 64)
     got = estimate_flow(*pair, model=onnx_model)
-    want = estimate_flow(*pair, model=model)
+    want = estimate_flow(*pair, model=model, precision="fp32")
     assert np.abs(got - want).max() <= TOLERANCE_PX
     assert np.abs(want).max() > 0.01  # a real flow, not an all-zero comparison
 
@@ -83,7 +83,7 @@ def test_dynamic_export_runs_at_any_size(model, tmp_path):
     rng = np.random.default_rng(3)
     img0 = rng.integers(0, 255, (50, 70, 3), dtype=np.uint8)  # not a multiple of 16: padded on the host
     img1 = np.roll(img0, 2, axis=1)
-    np.testing.assert_allclose(estimate_flow(img0, img1, model=onnx_model), estimate_flow(img0, img1, model=model),
+    np.testing.assert_allclose(estimate_flow(img0, img1, model=onnx_model), estimate_flow(img0, img1, model=model, precision="fp32"),
                                atol=TOLERANCE_PX)
 
 
@@ -123,7 +123,7 @@ def test_cli_export_then_infer_with_onnxruntime(model, pair, tmp_path, capsys):
     write_image(tmp_path / "b.png", pair[1])
     args = ["infer", str(tmp_path / "a.png"), str(tmp_path / "b.png"), "--no-progress", "-f", "npy"]
     assert main(args + ["-o", str(tmp_path / "ort"), "--backend", "onnxruntime", "--onnx", str(out)]) == 0
-    assert main(args + ["-o", str(tmp_path / "pt"), "--weights", str(weights)]) == 0
+    assert main(args + ["-o", str(tmp_path / "pt"), "--weights", str(weights), "--precision", "fp32"]) == 0
     got, _ = read_flow(tmp_path / "ort" / "a.npy")
     want, _ = read_flow(tmp_path / "pt" / "a.npy")
     assert np.abs(got - want).max() <= TOLERANCE_PX

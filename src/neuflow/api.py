@@ -192,7 +192,7 @@ class _Runner:
 
 
 def estimate_flow(img0: Any, img1: Any, *, model: Any = None, weights: str | os.PathLike | None = None,
-                  device: str | torch.device | None = None, precision: Precision = "fp32",
+                  device: str | torch.device | None = None, precision: Precision = "auto",
                   output: FlowOutput = "full", max_side: int | None = None, scale: float | None = None,
                   padding: str = "sintel") -> np.ndarray:
     """Optical flow from ``img0`` to ``img1``.
@@ -204,8 +204,9 @@ def estimate_flow(img0: Any, img1: Any, *, model: Any = None, weights: str | os.
             one when calling repeatedly; None loads ``weights``.
         weights: checkpoint path for a model loaded on the fly; None = the bundled default weights.
         device: where to run; default: the model's device, or cuda when available for a new model.
-        precision: ``"fp32"``, ``"bf16"``, ``"fp16"`` (CUDA) or ``"auto"`` (the fastest for the
-            device), see :mod:`neuflow.precision`. A model whose weights are in another dtype or
+        precision: ``"auto"`` (default: the fastest measured for the device, bf16 on CPUs with
+            AMX/AVX512-BF16, fp16 on CUDA, else fp32), ``"fp32"``, ``"bf16"`` or ``"fp16"`` (CUDA);
+            see :mod:`neuflow.precision`. A model whose weights are in another dtype or
             on another device is run as a converted copy (the given model is not changed).
         output: ``"full"`` (convex upsampling, the model's output) or ``"s8"`` (the 1/8 flow
             upsampled bilinearly: faster, blurrier edges). Both return the input resolution.
@@ -264,7 +265,7 @@ class FlowStream:
     """
 
     def __init__(self, model: Any = None, *, weights: str | os.PathLike | None = None,
-                 device: str | torch.device | None = None, precision: Precision = "fp32",
+                 device: str | torch.device | None = None, precision: Precision = "auto",
                  output: FlowOutput = "full", max_side: int | None = None, scale: float | None = None,
                  padding: str = "sintel") -> None:
         self._runner = _Runner(model, weights, device, precision, output, max_side, scale, padding)

@@ -70,7 +70,7 @@ class InferConfig:
     weights: str | None = None
     onnx: str | None = None
     device: str | None = None
-    precision: str = "fp32"
+    precision: str = "auto"
     output: str = "full"
     max_side: int | None = None
     scale: float | None = None

@@ -27,8 +27,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     backend.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
     backend.add_argument("--onnx", default=None, help="ONNX file for --backend onnxruntime (neuflow export onnx)")
     backend.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
-    backend.add_argument("--precision", choices=("fp32", "bf16", "fp16", "auto"), default="fp32",
-                         help="fp32 (default), bf16, fp16 (CUDA), or auto: the fastest for the device")
+    backend.add_argument("--precision", choices=("fp32", "bf16", "fp16", "auto"), default="auto",
+                         help="auto (default): the fastest measured for the device (bf16 on CPUs with AMX or "
+                              "AVX512-BF16, fp16 on CUDA, else fp32); or fp32, bf16, fp16 (CUDA)")
     backend.add_argument("--flow-output", choices=("full", "s8"), default="full",
                          help="full: convex upsampling (default); s8: the 1/8 flow upsampled bilinearly (faster)")
     backend.add_argument("--padding", choices=("sintel", "kitti"), default="sintel")
