@@ -10,21 +10,6 @@ from neuflow.api import FlowStream, estimate_flow, resized_size
 from neuflow.errors import InputError
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Tiny tensors: one thread is faster than contending for the shared cores."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def model():
-    torch.manual_seed(0)
-    return neuflow.neuflow_test().eval()
-
-
 @pytest.fixture(scope="module")
 def frames():
     rng = np.random.default_rng(0)

@@ -10,7 +10,6 @@ pytest.importorskip("onnxruntime")
 import onnx  # noqa: E402
 from onnx import TensorProto, helper  # noqa: E402
 
-import neuflow  # noqa: E402
 from neuflow.api import estimate_flow  # noqa: E402
 from neuflow.checkpoint import save_weights  # noqa: E402
 from neuflow.cli import main  # noqa: E402
@@ -18,20 +17,6 @@ from neuflow.errors import FileFormatError, InputError, MissingFileError  # noqa
 from neuflow.export import TOLERANCE_PX, OnnxFlowModel, export_onnx  # noqa: E402
 from neuflow.infer import demo_pair  # noqa: E402
 from neuflow.io import read_flow, write_image  # noqa: E402
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def model():
-    torch.manual_seed(0)
-    return neuflow.neuflow_test().eval()
 
 
 @pytest.fixture(scope="module")

@@ -3,9 +3,7 @@
 import cv2
 import numpy as np
 import pytest
-import torch
 
-import neuflow
 from neuflow.api import estimate_flow
 from neuflow.checkpoint import save_weights
 from neuflow.cli import main
@@ -13,20 +11,6 @@ from neuflow.io import read_flow, read_image, write_image
 from neuflow.viz import flow_to_color
 
 H, W = 48, 64
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def model():
-    torch.manual_seed(0)
-    return neuflow.neuflow_test().eval()
 
 
 @pytest.fixture(scope="module")

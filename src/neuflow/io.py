@@ -38,7 +38,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ._fileio import atomic_path, atomic_write_bytes
+from ._fileio import atomic_write_bytes
 from .errors import FileFormatError, InputError, MissingFileError
 
 __all__ = [
