@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from neuflow.data import datasets as ds
+from neuflow.data import stages
 from neuflow.errors import FileFormatError, InputError, MissingFileError
 from neuflow.io import write_flow, write_image
 
@@ -312,7 +313,7 @@ def test_stage_mixtures(tmp_path):
     make_kitti(root / "KITTI")
     make_hd1k(root / "HD1K")
     crop = (16, 24)
-    mixed = ds.build_stage_dataset("mixed", root, crop_size=crop, seed=0)
+    mixed = stages.build_stage_dataset("mixed", root, crop_size=crop, seed=0)
     assert len(mixed) == 40 * 5 + 40 * 5 + 200 * 3 + 10 * 6 + 12 + 12
     for i in (0, 250, 400, 1000, len(mixed) - 1):
         img0, img1, flow, valid = mixed[i]
@@ -321,21 +322,21 @@ def test_stage_mixtures(tmp_path):
     assert "FlyingThings3D" in mixed.describe(len(mixed) - 1)["img0"]
     sparse_part = mixed.datasets[80]
     assert isinstance(sparse_part, ds.KittiFlow) and sparse_part.augmentor.params.min_scale == -0.3
-    assert len(ds.build_stage_dataset("chairs", root, crop_size=crop)) == 3
-    things = ds.build_stage_dataset("things", root, crop_size=crop)
+    assert len(stages.build_stage_dataset("chairs", root, crop_size=crop)) == 3
+    things = stages.build_stage_dataset("things", root, crop_size=crop)
     assert len(things) == 24 and things.datasets[0].augmentor.params.crop_size == crop
-    kitti = ds.build_stage_dataset("kitti", root, crop_size=crop)
+    kitti = stages.build_stage_dataset("kitti", root, crop_size=crop)
     assert len(kitti) == 3 and kitti.datasets[0].augmentor.params.do_flip is False
-    a, b = (ds.build_stage_dataset("mixed", root, crop_size=crop, seed=4)[400] for _ in range(2))
+    a, b = (stages.build_stage_dataset("mixed", root, crop_size=crop, seed=4)[400] for _ in range(2))
     for x, y in zip(a, b):
         assert torch.equal(x, y)
-    default_crop = ds.build_stage_dataset("things", root)
+    default_crop = stages.build_stage_dataset("things", root)
     assert default_crop.datasets[0].augmentor.params.crop_size == (384, 768)
     with pytest.raises(InputError, match=r"sample 0 \(.*frames_cleanpass/TRAIN/A/0000/left/0006\.png\): "
                                          r"sample of 40x48 \(H x W\) is smaller than the crop 384x768"):
         default_crop[0]
     with pytest.raises(InputError, match=r"stage must be one of \('chairs', 'things', 'mixed', 'kitti'\)"):
-        ds.build_stage_dataset("sintel2", root)
+        stages.build_stage_dataset("sintel2", root)
     out = tmp_path / "stage.png"
     from neuflow.cli import main
     assert main(["data", "preview", "--stage", "mixed", "--root", str(root), "--crop", "16", "24", "--shuffle",
@@ -343,7 +344,7 @@ def test_stage_mixtures(tmp_path):
     assert out.is_file()
     shutil.rmtree(root / "HD1K")
     with pytest.raises(MissingFileError, match=r"expected the folder .*datasets/HD1K/hd1k_input/image_2"):
-        ds.build_stage_dataset("mixed", root)
+        stages.build_stage_dataset("mixed", root)
 
 
 # ----------------------------------------------------------------------------- neuflow data preview

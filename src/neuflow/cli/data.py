@@ -25,7 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                    description="Tools for the training data.")
     sub = parser.add_subparsers(dest="data_command", metavar="ACTION")
     sub.required = True
-    from ..data.datasets import DATASETS, STAGES
+    from ..data.datasets import DATASETS
+    from ..data.stages import STAGES
 
     p = sub.add_parser(
         "preview", help="write a PNG grid of samples: frame 0, frame 1, flow, valid/occlusion",
@@ -98,7 +99,8 @@ def _dataset_rows(dataset: object, indices: list[int]) -> list[_Row]:
 
 
 def _open(args: argparse.Namespace) -> object:
-    from ..data.datasets import DATASETS, build_stage_dataset
+    from ..data.datasets import DATASETS
+    from ..data.stages import build_stage_dataset
 
     if args.root is None:
         raise InputError(f"--{'stage' if args.stage else 'dataset'} needs --root DIR")

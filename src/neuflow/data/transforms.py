@@ -133,7 +133,7 @@ class FlowAugmentParams:
     """Dense augmentation, official defaults (``FlowAugmentor`` of NeuFlow v1 / RAFT).
 
     ``min_scale``/``max_scale`` are log2 factors; the stage presets of
-    :func:`neuflow.data.datasets.build_stage_dataset` override them and ``crop_size``.
+    :func:`neuflow.data.stages.build_stage_dataset` override them and ``crop_size``.
     """
 
     crop_size: tuple[int, int]

@@ -249,7 +249,7 @@ def build_train_dataset(cfg: DataConfig) -> Dataset:
         for i, part in enumerate(cfg.mixture):
             parts += [_mixture_part(part, cfg, seed=cfg.seed + i)] * part.times
         return _seed_augmentors_per_sample(ConcatDataset(parts))
-    from ..data.datasets import build_stage_dataset
+    from ..data.stages import build_stage_dataset
 
     return _seed_augmentors_per_sample(build_stage_dataset(cfg.source, cfg.root, crop_size=cfg.crop, seed=cfg.seed))
 
