@@ -182,13 +182,28 @@ def test_onnx_flags_go_together(weights, tmp_path, capsys):
 
 
 def test_demo_writes_its_picture_and_reports(tmp_path, capsys):
+    """The README's main command, with the bundled weights: they must beat zero flow by far."""
+    import re
+    from importlib import resources
+
     out = tmp_path / "demo.png"
     assert main(["demo", "-o", str(out)]) == 0
     text = capsys.readouterr().out
     picture = read_image(out)
     assert picture.shape[0] > 2 * 216 and picture.shape[1] >= 3 * 216
-    assert str(out) in text and "EPE" in text
-    assert "UNTRAINED" in text or "untrained" in text
+    assert str(out) in text and "untrained" not in text.lower()
+    epe = float(re.search(r"EPE against the bundled ground truth: ([0-9.]+) px", text).group(1))
+    gt, valid = read_flow(str(resources.files("neuflow") / "assets" / "motorcycle_flow.png"))
+    zero_flow_epe = float(np.linalg.norm(gt[valid], axis=1).mean())
+    assert epe < 0.5 * zero_flow_epe
+
+
+def test_demo_without_bundled_weights_says_untrained(tmp_path, capsys, monkeypatch):
+    import neuflow.checkpoint
+
+    monkeypatch.setattr(neuflow.checkpoint, "default_weights_path", lambda: None)
+    assert main(["demo", "-o", str(tmp_path / "d.png")]) == 0
+    assert "untrained" in capsys.readouterr().out.lower()
 
 
 def test_demo_picks_the_bundled_weights_when_present(weights, tmp_path, capsys, monkeypatch):
