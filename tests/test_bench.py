@@ -11,23 +11,13 @@ import pytest
 import torch
 
 import neuflow
+from helpers import ListDataset
 from neuflow import bench
 from neuflow.checkpoint import default_weights_path, save_weights
 from neuflow.cli import main
 from neuflow.errors import InputError
 
 SIZE = (48, 64)
-
-
-class ListDataset(torch.utils.data.Dataset):
-    def __init__(self, samples):
-        self.samples = samples
-
-    def __len__(self):
-        return len(self.samples)
-
-    def __getitem__(self, i):
-        return self.samples[i]
 
 
 def _accuracy_set():

@@ -10,24 +10,9 @@ import torch
 import torch.nn.functional as F
 
 import neuflow
+from helpers import ListDataset
 from neuflow.errors import InputError
 from neuflow.evaluate import crop_to_multiple, downsample_flow_s8, evaluate
-
-
-class ListDataset(torch.utils.data.Dataset):
-    """Samples given as a list, following the dataset contract."""
-
-    def __init__(self, samples):
-        self.samples = samples
-
-    def __len__(self):
-        return len(self.samples)
-
-    def __getitem__(self, i):
-        return self.samples[i]
-
-    def describe(self, i):
-        return f"list item {i}"
 
 
 def _shifted_pair(h, w, dx, dy, seed=0):
