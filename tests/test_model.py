@@ -68,6 +68,20 @@ def test_reference_case_a_eval_with_intermediates(case_a):
     _close(delta, ref["refine_delta_s8"])
 
 
+def test_output_all_gives_the_1_16_stages_at_full_resolution(case_a):
+    model, ref = case_a
+    img0 = torch.from_numpy(ref["img0"]).float()
+    img1 = torch.from_numpy(ref["img1"]).float()
+    with torch.no_grad():
+        match, propagated, flow = model(img0, img1, output="all")
+    assert match.shape == propagated.shape == flow.shape == img0[:, :2].shape
+    _close(flow, ref["flow_0"])
+    for full, s16 in ((match, ref["matching_flow_s16"]), (propagated, ref["propagated_flow_s16"])):
+        up = 16 * torch.nn.functional.interpolate(torch.from_numpy(s16), scale_factor=16.0, mode="bilinear",
+                                                  align_corners=True)
+        _close(full, up.numpy())  # 128x192 needs no padding
+
+
 def test_reference_case_b_train_batch2():
     model = neuflow.NeuFlow()
     model.load_state_dict(formula_state_dict(2), strict=True)
@@ -276,7 +290,7 @@ def test_inf_in_second_image_is_named():
 def test_bad_output_option():
     model = neuflow.neuflow_test().eval()
     img = torch.zeros(1, 3, 64, 64)
-    with pytest.raises(neuflow.InputError, match="output must be 'full', 's8' or 'both'"):
+    with pytest.raises(neuflow.InputError, match="output must be 'full', 's8', 'both' or 'all'"):
         model(img, img, output="half")
     with pytest.raises(ValueError, match="padding mode must be 'sintel' or 'kitti'"):
         model(img, img, padding="middle")

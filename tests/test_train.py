@@ -163,6 +163,16 @@ def test_overfit_one_batch(tmp_path):
     assert last < first / 4, (first, last)  # measured: about 24 -> 3.6
 
 
+def test_auxiliary_s16_loss_adds_two_terms(tmp_path):
+    base = ["data.length=2", "data.crop=[32,48]", "max_steps=2", "val.every=1000", "checkpoint_every=1000",
+            "precision=fp32", "schedule.kind=constant"]
+    official = fit(tiny(tmp_path, *base, name="official"))
+    aux = fit(tiny(tmp_path, *base, "loss.s16_weights=[0.5,0.5]", name="aux"))
+    assert official.losses[0] < aux.losses[0]  # the same first batch, with two more L1 terms
+    with pytest.raises(InputError, match=r"loss\.s16_weights needs 2 weights >= 0 .* got \[-1\.0, 0\.0\]"):
+        load_config(None, ["loss.s16_weights=[-1,0]"])
+
+
 def test_resume_continues_exactly(tmp_path):
     extra = ["max_steps=6", "val.every=3", "checkpoint_every=2", "precision=bf16"]
     whole = fit(tiny(tmp_path, *extra, name="whole"))

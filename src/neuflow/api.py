@@ -95,12 +95,34 @@ def _resize_flow(flow: Tensor, size: tuple[int, int]) -> Tensor:
     return flow * torch.tensor([size[1] / w, size[0] / h], device=flow.device, dtype=flow.dtype).view(1, 2, 1, 1)
 
 
+BACKENDS = ("torch", "openvino", "auto")
+
+
+def openvino_available() -> bool:
+    """True if the optional ``openvino`` package can be imported."""
+    import importlib.util
+
+    return importlib.util.find_spec("openvino") is not None
+
+
+def resolve_backend(backend: str, device: str | torch.device | None, model: Any = None) -> str:
+    """``"auto"`` -> ``"openvino"`` for a CPU run when OpenVINO is installed, else ``"torch"``."""
+    if backend not in BACKENDS:
+        raise InputError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend != "auto":
+        return backend
+    if device is None and model is not None:
+        device = next(model.parameters()).device
+    on_cpu = resolve_device(device).type == "cpu"
+    return "openvino" if on_cpu and openvino_available() else "torch"
+
+
 class _Runner:
     """What :func:`estimate_flow` and :class:`FlowStream` share: model, device, precision, resizing."""
 
     def __init__(self, model: Any, weights: str | os.PathLike | None, device: str | torch.device | None,
                  precision: Precision, output: FlowOutput, max_side: int | None, scale: float | None,
-                 padding: str) -> None:
+                 padding: str, backend: str = "torch") -> None:
         if precision not in PRECISIONS:
             raise InputError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
         if output not in ("full", "s8"):
@@ -114,13 +136,25 @@ class _Runner:
             model = load_model(weights, device=resolve_device(device))
         elif weights is not None:
             raise InputError("give model or weights, not both")
+        if backend not in BACKENDS:
+            raise InputError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        if isinstance(model, torch.nn.Module) and resolve_backend(backend, device, model) == "openvino":
+            from .openvino_model import OpenVinoFlowModel
+
+            if device is not None and torch.device(device).type != "cpu":
+                raise InputError(f"backend 'openvino' runs on the CPU; got device {str(device)!r}")
+            model = OpenVinoFlowModel(model, precision=precision)
         self.is_torch = isinstance(model, torch.nn.Module)
+        #: the model has encode/decode and both outputs (PyTorch or OpenVINO), not only pairs -> full flow
+        self.staged = self.is_torch or getattr(model, "is_compiled", False)
         if self.is_torch:
             param = next(model.parameters())
             self.device = resolve_device(device) if device is not None else param.device
             precision = resolve_precision(precision, self.device)
             if not (precision == "fp32" and param.dtype == torch.float32 and param.device == self.device):
                 model = prepare_for_inference(model, precision=precision, device=self.device)  # a copy
+        elif self.staged:
+            self.device = torch.device("cpu")
         else:
             if output != "full":
                 raise InputError(f"output={output!r} needs a PyTorch model; an exported model gives the full flow")
@@ -185,7 +219,7 @@ class _Runner:
 
     def pair_flow(self, x0: Tensor, x1: Tensor) -> Tensor:
         """Flow ``[N, 2, h, w]`` for a batch of pairs at network size."""
-        if not self.is_torch:
+        if not self.staged:
             return self.model(x0, x1)
         flows = self.model(x0, x1, output=self.output, padding=self.padding)
         return self.full_flow(flows, *x0.shape[-2:])
@@ -194,7 +228,7 @@ class _Runner:
 def estimate_flow(img0: Any, img1: Any, *, model: Any = None, weights: str | os.PathLike | None = None,
                   device: str | torch.device | None = None, precision: Precision = "auto",
                   output: FlowOutput = "full", max_side: int | None = None, scale: float | None = None,
-                  padding: str = "sintel") -> np.ndarray:
+                  padding: str = "sintel", backend: str = "torch") -> np.ndarray:
     """Optical flow from ``img0`` to ``img1``.
 
     Args:
@@ -214,6 +248,11 @@ def estimate_flow(img0: Any, img1: Any, *, model: Any = None, weights: str | os.
             (the flow is resized back and its vectors rescaled).
         scale: resize the images by this factor instead (e.g. 0.5).
         padding: ``"sintel"`` (even) or ``"kitti"`` (bottom) padding to a multiple of 16.
+        backend: ``"torch"`` (default), ``"openvino"`` (the network compiled by OpenVINO, CPU
+            only: the fastest CPU path, but each new input size costs a few seconds of compilation
+            on the first call; see :mod:`neuflow.openvino_model`) or ``"auto"`` (OpenVINO on the
+            CPU when it is installed, else PyTorch). For repeated calls with OpenVINO, pass
+            ``model=OpenVinoFlowModel(...)`` or use :class:`FlowStream`, which keep the compiled graphs.
 
     Returns:
         float32 ``[H, W, 2]`` flow in pixels of the input images (channel 0 = x, 1 = y).
@@ -225,7 +264,7 @@ def estimate_flow(img0: Any, img1: Any, *, model: Any = None, weights: str | os.
         >>> flow.shape, flow.dtype
         ((64, 96, 2), dtype('float32'))
     """
-    runner = _Runner(model, weights, device, precision, output, max_side, scale, padding)
+    runner = _Runner(model, weights, device, precision, output, max_side, scale, padding, backend)
     x, size = runner.prepare([img0, img1], ["img0", "img1"])
     with runner.context():
         flow = runner.pair_flow(x[:1], x[1:])
@@ -252,7 +291,9 @@ class FlowStream:
     two encodes. The flows equal :func:`estimate_flow` on each consecutive pair.
 
     Args: as :func:`estimate_flow` (``model``, ``weights``, ``device``, ``precision``, ``output``,
-        ``max_side``, ``scale``, ``padding``). All frames must have the same size.
+        ``max_side``, ``scale``, ``padding``, ``backend``). All frames must have the same size.
+        With ``backend="openvino"`` the graphs are compiled on the first frames (a few seconds)
+        and reused for the rest of the stream.
 
     Example:
         >>> import neuflow, numpy as np
@@ -267,8 +308,8 @@ class FlowStream:
     def __init__(self, model: Any = None, *, weights: str | os.PathLike | None = None,
                  device: str | torch.device | None = None, precision: Precision = "auto",
                  output: FlowOutput = "full", max_side: int | None = None, scale: float | None = None,
-                 padding: str = "sintel") -> None:
-        self._runner = _Runner(model, weights, device, precision, output, max_side, scale, padding)
+                 padding: str = "sintel", backend: str = "torch") -> None:
+        self._runner = _Runner(model, weights, device, precision, output, max_side, scale, padding, backend)
         self.reset()
 
     def reset(self) -> None:
@@ -305,7 +346,7 @@ class FlowStream:
         self._size = size
         self.frames_seen += len(frames)
         with runner.context():
-            if not runner.is_torch:  # an exported model has no encode/decode: keep the previous image
+            if not runner.staged:  # an ONNX model has no encode/decode: keep the previous image
                 x_all = x if self._previous is None else torch.cat((self._previous, x))
                 self._previous = x_all[-1:]
                 if len(x_all) < 2:

@@ -50,7 +50,8 @@ PEERS = ("dis_ultrafast", "dis_fast", "dis_medium", "farneback", "raft_large", "
 MODES = ("pair", "stream")
 #: "eager": the fp32 model, under ``torch.autocast`` for bf16/fp16. "prepared": the model from
 #: :func:`neuflow.precision.prepare_for_inference` (weights in the precision, channels-last).
-BACKENDS = ("eager", "prepared")
+#: "openvino": :class:`neuflow.openvino_model.OpenVinoFlowModel` (CPU; fp32 or bf16).
+BACKENDS = ("eager", "prepared", "openvino")
 OUTPUTS = ("full", "s8")
 PRECISIONS = ("fp32", "bf16", "fp16")
 _DIS = {"dis_ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "dis_fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
@@ -184,6 +185,12 @@ def backend_model(model: NeuFlow, backend: str, precision: str) -> tuple[NeuFlow
     """The model to run for ``backend`` and the autocast precision to run it under."""
     if backend == "eager":
         return model, precision
+    if backend == "openvino":
+        from .openvino_model import OpenVinoFlowModel
+
+        if next(model.parameters()).device.type != "cpu":
+            raise InputError("the openvino backend runs on the CPU")
+        return OpenVinoFlowModel(model, precision=precision), "fp32"  # type: ignore[return-value]
     from .precision import prepare_for_inference
 
     device = next(model.parameters()).device
@@ -510,9 +517,12 @@ def _measure_size(jobs: list[_Job], models: Mapping[str, NeuFlow], config: Bench
         rec.fps = rec.batch / rec.median_s
         job = _Job(rec.method, rec.backend, rec.height, rec.width, rec.batch, rec.mode, rec.output, rec.precision)
         if model is not None:
-            rec.params = sum(p.numel() for p in model.parameters())
-            if config.flops:
-                rec.gflops = count_gflops(step) / job.batch
+            net = getattr(model, "net", model)  # an OpenVinoFlowModel runs a copy of the NeuFlow
+            rec.params = sum(p.numel() for p in net.parameters())
+            if config.flops:  # the same arithmetic as the fp32 PyTorch network
+                flop_step = step if net is model else _neuflow_step(
+                    net, *bench_frames(job.height, job.width, batch=job.batch), job.mode, job.output, "fp32")
+                rec.gflops = count_gflops(flop_step) / job.batch
                 rec.effective_gflops_per_s = rec.gflops * rec.fps
                 if job.precision in yardstick:
                     rec.matmul_gflops_per_s = yardstick[job.precision]
@@ -522,7 +532,7 @@ def _measure_size(jobs: list[_Job], models: Mapping[str, NeuFlow], config: Bench
             try:
                 rec.peak_mem_mb = meter.peak_mb(job)
                 if model is not None and config.budget_gb is not None:
-                    fixed = sum(t.numel() * t.element_size() for t in model.state_dict().values()) / 2 ** 20
+                    fixed = sum(t.numel() * t.element_size() for t in net.state_dict().values()) / 2 ** 20
                     rec.max_batch_in_budget = _max_batch_in_budget(meter, job, rec.peak_mem_mb, fixed,
                                                                    config.budget_gb * 1024)
             except RuntimeError as exc:  # the worker failed; timing and FLOPs stand

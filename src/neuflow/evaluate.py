@@ -169,10 +169,10 @@ def evaluate(model: NeuFlow | FlowFn, dataset: Sequence, *, padding: str = "sint
         raise InputError(f"resolution must be 'full' or 's8', got {resolution!r}")
     if padding not in ("sintel", "kitti"):
         raise InputError(f"padding must be 'sintel' or 'kitti', got {padding!r}")
-    is_neuflow = isinstance(model, NeuFlow)
+    is_neuflow = isinstance(model, NeuFlow) or getattr(model, "is_compiled", False)  # or an OpenVinoFlowModel
     if resolution == "s8" and not is_neuflow:
         raise InputError("resolution='s8' needs a NeuFlow model (other methods have no 1/8 output)")
-    if is_neuflow:
+    if isinstance(model, NeuFlow):
         model.eval()
         device = next(model.parameters()).device
     device = torch.device(device or "cpu")

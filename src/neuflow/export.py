@@ -21,6 +21,7 @@ torch.export-based exporter, torch's default, needs the ``onnxscript`` package a
 
 from __future__ import annotations
 
+import io
 import os
 import warnings
 from dataclasses import dataclass
@@ -126,20 +127,13 @@ def export_onnx(model: NeuFlow, path: str | os.PathLike, *, height: int, width: 
     path = Path(path)
     if path.suffix.lower() != ".onnx":
         raise InputError(f"the output file must end in .onnx, got {path}")
-    net = _FlowOnly(_cpu_copy(model), padding).eval()
+    net = _FlowOnly(cpu_copy(model), padding).eval()
     trace_size = (_round_up(height), _round_up(width)) if dynamic else (height, width)
     example = tuple(torch.zeros(1, 3, *trace_size) for _ in range(2))
     axes = {name: {0: "batch", 2: "height", 3: "width"} for name in ("img0", "img1", "flow")}
     with atomic_path(path) as tmp:
-        with warnings.catch_warnings():
-            # Known and accounted for (module docstring): the shape checks and the padding become
-            # constants of the trace; the legacy exporter announces its deprecation.
-            warnings.simplefilter("ignore", torch.jit.TracerWarning)
-            warnings.simplefilter("ignore", DeprecationWarning)
-            warnings.simplefilter("ignore", FutureWarning)
-            warnings.filterwarnings("ignore", message="Constant folding - Only steps=1")  # a Slice left unfolded
-            torch.onnx.export(net, example, str(tmp), input_names=["img0", "img1"], output_names=["flow"],
-                              opset_version=opset, dynamo=False, dynamic_axes=axes if dynamic else None)
+        onnx_export(net, example, tmp, input_names=["img0", "img1"], output_names=["flow"], opset=opset,
+                    dynamic_axes=axes if dynamic else None)
         proto = onnx.load(str(tmp))
         for key, value in (("neuflow_padding", padding), ("neuflow_dynamic", str(int(dynamic)))):
             entry = proto.metadata_props.add()
@@ -158,7 +152,24 @@ def export_onnx(model: NeuFlow, path: str | os.PathLike, *, height: int, width: 
     return ExportReport(path, tuple(dict.fromkeys(sizes)), worst)
 
 
-def _cpu_copy(model: NeuFlow) -> NeuFlow:
+def onnx_export(module: nn.Module, example: tuple[Tensor, ...], path: str | os.PathLike | io.BytesIO, *,
+                input_names: list[str],
+                output_names: list[str] | None, opset: int = 17, dynamic_axes: dict | None = None) -> None:
+    """``torch.onnx.export`` (TorchScript exporter) with the warnings that this model triggers silenced."""
+    with warnings.catch_warnings():
+        # Known and accounted for (module docstring): the shape checks and the padding become
+        # constants of the trace; the legacy exporter announces its deprecation.
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.simplefilter("ignore", FutureWarning)
+        warnings.filterwarnings("ignore", message="Constant folding - Only steps=1")  # a Slice left unfolded
+        target = path if hasattr(path, "write") else str(path)  # a file object (io.BytesIO) or a path
+        torch.onnx.export(module, example, target, input_names=input_names, output_names=output_names,
+                          opset_version=opset, dynamo=False, dynamic_axes=dynamic_axes)
+
+
+def cpu_copy(model: NeuFlow) -> NeuFlow:
+    """A float32 CPU copy of ``model`` in eval mode."""
     copy = NeuFlow(**model.config)
     copy.load_state_dict({k: v.detach().float().cpu() for k, v in model.state_dict().items()})
     return copy.eval()

@@ -52,6 +52,10 @@ class InferConfig:
             ``<frame0>.npy``, ``<frame0>_color.png``; for the whole run ``flow.mp4`` (frame | flow).
         weights: checkpoint for the PyTorch backend (None = the bundled default weights).
         onnx: an ONNX file from ``neuflow export onnx``; runs with ONNX Runtime instead of PyTorch.
+        backend: ``"auto"`` (default): ONNX Runtime if ``onnx`` is given; else OpenVINO on the CPU
+            when it is installed and the input has at least :data:`AUTO_OPENVINO_MIN_FRAMES` frames
+            or is a camera (its few seconds of compilation pay off after that); else PyTorch. Or
+            ``"torch"``, ``"openvino"``, ``"onnxruntime"`` (needs ``onnx``).
         device, precision, output, max_side, scale, padding: as :func:`neuflow.estimate_flow`.
         batch_size: frame pairs per network call.
         max_radius: fixed colour-wheel radius in pixels (None = per image) for colour PNGs and MP4.
@@ -69,6 +73,7 @@ class InferConfig:
     formats: tuple[str, ...] = ("flo",)
     weights: str | None = None
     onnx: str | None = None
+    backend: str = "auto"
     device: str | None = None
     precision: str = "auto"
     output: str = "full"
@@ -209,6 +214,29 @@ def _check_output_dir(folder: Path) -> None:
         raise OutputError(f"cannot write to output folder {folder}: {exc.strerror or exc}") from exc
 
 
+INFER_BACKENDS = ("auto", "torch", "openvino", "onnxruntime")
+#: ``backend="auto"`` compiles with OpenVINO from this many frames on (or for a camera): the 2-4 s
+#: of compilation are paid back after about 50 frames at 384x512 (40 ms saved per frame).
+AUTO_OPENVINO_MIN_FRAMES = 50
+
+
+def _resolve_infer_backend(config: InferConfig, source: _Source) -> str:
+    """The backend ``run_infer`` uses (see :attr:`InferConfig.backend`)."""
+    from .api import openvino_available
+
+    if config.backend not in INFER_BACKENDS:
+        raise InputError(f"backend must be one of {', '.join(INFER_BACKENDS)}, got {config.backend!r}")
+    if (config.backend == "onnxruntime") != (config.onnx is not None) and config.backend != "auto":
+        raise InputError("--backend onnxruntime and --onnx FILE go together")
+    if config.backend != "auto":
+        return config.backend
+    if config.onnx is not None:
+        return "onnxruntime"
+    long_run = source.total is None or source.total >= AUTO_OPENVINO_MIN_FRAMES  # cameras: unknown length
+    on_cpu = resolve_device(config.device).type == "cpu"
+    return "openvino" if on_cpu and long_run and openvino_available() else "torch"
+
+
 def load_backend(*, weights: str | None = None, onnx: str | None = None, device: str | None = None) -> Any:
     """The model ``neuflow infer`` runs: a NeuFlow from ``weights``, or an ONNX Runtime model from ``onnx``."""
     if onnx is not None:
@@ -309,10 +337,13 @@ def run_infer(config: InferConfig, *, model: Any = None) -> InferSummary:
         raise InputError(f"batch size must be >= 1, got {config.batch_size}")
     source = _open_source(config.inputs)
     _check_output_dir(config.output_dir)
+    backend = _resolve_infer_backend(config, source)
     if model is None:
-        model = load_backend(weights=config.weights, onnx=config.onnx, device=config.device)
+        model = load_backend(weights=config.weights, onnx=config.onnx if backend == "onnxruntime" else None,
+                             device=config.device)
     stream = FlowStream(model, device=config.device, precision=config.precision, output=config.output,
-                        max_side=config.max_side, scale=config.scale, padding=config.padding)
+                        max_side=config.max_side, scale=config.scale, padding=config.padding,
+                        backend="openvino" if backend == "openvino" else "torch")
     summary = InferSummary()
     buffer: list[tuple[str, np.ndarray]] = []
     last: tuple[str, np.ndarray] | None = None  # the frame before ``buffer`` in the stream

@@ -24,7 +24,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="full-resolution flow, or the 1/8 flow (skips the upsampler)")
     p.add_argument("--precision", nargs="+", default=["fp32"], choices=bench.PRECISIONS, dest="precisions")
     p.add_argument("--backend", nargs="+", default=["eager"], choices=bench.BACKENDS, dest="backends",
-                   help="eager: fp32 model under autocast; prepared: neuflow.precision.prepare_for_inference")
+                   help="eager: fp32 model under autocast; prepared: neuflow.precision.prepare_for_inference; "
+                        "openvino: compiled by OpenVINO (CPU)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     p.add_argument("--threads", type=int, help="torch and OpenCV threads (default: unchanged)")
     p.add_argument("--batch", type=int, default=1)

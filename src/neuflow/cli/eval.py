@@ -36,7 +36,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="full resolution, or the 1/8-resolution protocol (errors in 1/8 pixels)")
     p.add_argument("--padding", choices=("sintel", "kitti"), help="override the dataset's padding mode")
     p.add_argument("--max-flow", type=float, help="count only pixels with |gt| below this (Things default 400)")
-    p.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "fp16"), help="autocast precision")
+    p.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "fp16"),
+                   help="autocast precision (torch), or OpenVINO's inference precision (fp32, bf16)")
+    p.add_argument("--backend", default="torch", choices=("torch", "openvino"),
+                   help="torch (default) or openvino (the network compiled by OpenVINO, CPU)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     p.add_argument("--threads", type=int, help="torch CPU threads")
     p.add_argument("--scale", type=float, default=1.0, help="motorcycle: resize factor in (0, 1]")
@@ -74,11 +77,20 @@ def run(args: argparse.Namespace) -> int:
                             kitti_flow=args.kitti_flow, scale=args.scale, count=args.count, size=args.size,
                             seed=args.seed)
     max_flow = args.max_flow if args.max_flow is not None else protocol["max_flow"]
+    precision = args.precision
+    if args.backend == "openvino":
+        from ..errors import InputError
+        from ..openvino_model import OpenVinoFlowModel
+
+        if resolve_device(args.device).type != "cpu":
+            raise InputError(f"--backend openvino runs on the CPU; got --device {args.device}")
+        model, precision = OpenVinoFlowModel(model, precision=args.precision), "fp32"  # precision of the compile
     result = evaluate(model, dataset, padding=args.padding or protocol["padding"], max_flow=max_flow,
-                      resolution=args.resolution, precision=args.precision, per_image=args.per_image,
+                      resolution=args.resolution, precision=precision, per_image=args.per_image,
                       progress=not args.no_progress)
     result.settings.update(dataset=args.dataset, weights=args.weights or "default", split=args.split
-                           or protocol["split"], pass_name=args.pass_name)
+                           or protocol["split"], pass_name=args.pass_name, backend=args.backend,
+                           precision=args.precision)
     print(result.table(f"{args.dataset} ({args.resolution}, {result.n_images} pairs)"))
     if args.per_image:
         print("\n| image | epe | outlier_3px | fl_all | pixels |\n| --- | --- | --- | --- | --- |")

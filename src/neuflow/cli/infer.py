@@ -24,7 +24,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     backend = parser.add_argument_group("model")
     backend.add_argument("--weights", default=None,
                          help="checkpoint: official .pth or project file (default: the bundled weights)")
-    backend.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
+    backend.add_argument("--backend", choices=("auto", "torch", "openvino", "onnxruntime"), default="auto",
+                         help="auto (default): onnxruntime with --onnx; else openvino on the CPU when installed and "
+                              "the input has 50 frames or more, or is a camera (it compiles for a few seconds "
+                              "first); else torch")
     backend.add_argument("--onnx", default=None, help="ONNX file for --backend onnxruntime (neuflow export onnx)")
     backend.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
     backend.add_argument("--precision", choices=("fp32", "bf16", "fp16", "auto"), default="auto",
@@ -57,11 +60,13 @@ def _run(args: argparse.Namespace) -> int:
     from ..errors import InputError
     from ..infer import InferConfig, run_infer
 
-    if (args.backend == "onnxruntime") != (args.onnx is not None):
+    if args.backend not in ("auto", "onnxruntime") and args.onnx is not None:
+        raise InputError("--backend onnxruntime and --onnx FILE go together")
+    if args.backend == "onnxruntime" and args.onnx is None:
         raise InputError("--backend onnxruntime and --onnx FILE go together")
     config = InferConfig(
         inputs=tuple(args.inputs), output_dir=args.output, formats=tuple(dict.fromkeys(args.formats)),
-        weights=args.weights, onnx=args.onnx, device=args.device, precision=args.precision,
+        weights=args.weights, onnx=args.onnx, backend=args.backend, device=args.device, precision=args.precision,
         output=args.flow_output, max_side=args.max_side, scale=args.scale, padding=args.padding,
         batch_size=args.batch_size, max_radius=args.max_radius, arrows=args.arrows,
         skip_existing=args.skip_existing, resize_frames=args.resize_frames, on_bad_frame=args.on_bad_frame,

@@ -21,7 +21,7 @@ from .padding import Padding, PadMode
 from .refine import Refine
 from .upsample import ConvexUpsampler
 
-Output = Literal["full", "s8", "both"]
+Output = Literal["full", "s8", "both", "all"]
 
 _IMAGENET_MEAN = (0.485, 0.456, 0.406)
 _IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -139,16 +139,16 @@ class NeuFlow(nn.Module):
 
     def decode(self, frame0: FrameFeatures, frame1: FrameFeatures, *, output: Output = "full") -> list[Tensor]:
         """Flow from the features of two frames; see :meth:`forward` for ``output``."""
-        if output not in ("full", "s8", "both"):
-            raise InputError(f"output must be 'full', 's8' or 'both', got {output!r}")
+        if output not in ("full", "s8", "both", "all"):
+            raise InputError(f"output must be 'full', 's8', 'both' or 'all', got {output!r}")
         if frame0.s8.shape != frame1.s8.shape or frame0.padding != frame1.padding:
             raise InputError(f"the two frames have different sizes: features {list(frame0.s8.shape)} "
                              f"and {list(frame1.s8.shape)}")
 
         # 1/16: cross-attend -> global match -> propagate by flow self-attention
         f0_s16, f1_s16 = self.cross_attn_s16(frame0.s16, frame1.s16)
-        flow_s16 = global_correlation_softmax(f0_s16, f1_s16)  # [B, 2, H/16, W/16]
-        flow_s16 = self.flow_attn_s16(f0_s16, flow_s16)
+        flow_match = global_correlation_softmax(f0_s16, f1_s16)  # [B, 2, H/16, W/16]
+        flow_s16 = self.flow_attn_s16(f0_s16, flow_match)
 
         # 1/8: merge 1/16 into 1/8 features -> warp image 1 -> local correlation + refine
         f0_s8 = self.merge_s8(torch.cat((frame0.s8, F.interpolate(f0_s16, scale_factor=2.0, mode="nearest")), 1))
@@ -169,6 +169,11 @@ class NeuFlow(nn.Module):
             raise InputError("frame0 was encoded with context=False; its full-resolution flow needs context=True")
         # full resolution: convex upsampling guided by image-0 features
         flows.append(pad.crop(self.upsample_s1(frame0.context, flow_s8)))
+        if output == "all":
+            # the 1/16 stages at full resolution, for auxiliary losses and inspection
+            s16 = [pad.crop(16 * F.interpolate(f, scale_factor=16.0, mode="bilinear", align_corners=True))
+                   for f in (flow_match, flow_s16)]
+            return [*s16, *flows]
         return [flow_s8, *flows] if output == "both" else flows
 
     # ---------------------------------------------------------------- forward
@@ -187,7 +192,10 @@ class NeuFlow(nn.Module):
                 1/8-resolution flow ``[B, 2, H'/8, W'/8]`` on the grid of the padded input
                 (``H'``, ``W'`` = H, W rounded up to a multiple of 16), in units of 1/8-resolution
                 pixels (multiply by 8 for full-resolution pixels); it skips the upsampler.
-                ``"both"`` returns ``[flow_s8, *full]``.
+                ``"both"`` returns ``[flow_s8, *full]``. ``"all"`` returns ``[match, propagated, *full]``
+                where ``match`` is the global-matching flow and ``propagated`` the flow after flow
+                self-attention, both at 1/16 and bilinearly upsampled to ``[B, 2, H, W]`` pixels
+                (training uses them for the optional auxiliary loss ``loss.s16_weights``).
             padding: ``"sintel"`` (split evenly, odd pixel bottom/right) or ``"kitti"`` (all height
                 padding at the bottom).
 

@@ -137,10 +137,21 @@ class ScheduleConfig:
 
 @dataclass(frozen=True)
 class LossConfig:
-    """The official loss: weighted L1 on [bilinear 1/8 flow, convex flow], GT magnitude < max_flow."""
+    """The official loss: weighted L1 on [bilinear 1/8 flow, convex flow], GT magnitude < max_flow.
+
+    Attributes:
+        weights: the official weights of [bilinear 1/8 flow, convex flow].
+        max_flow: pixels whose GT flow magnitude reaches this are left out.
+        s16_weights: weights of two auxiliary L1 terms that the official loss does not have, on the
+            1/16 global-matching flow and on the 1/16 flow after flow self-attention (both
+            upsampled to full resolution). ``(0, 0)``, the default, is the official loss. A short
+            training run needs them: without a direct signal the 7x7 refinement learns to cover
+            motions up to its +-24 px reach and the global branch stays flat.
+    """
 
     weights: tuple[float, ...] = (0.2, 1.0)
     max_flow: float = 400.0
+    s16_weights: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -243,6 +254,9 @@ def _validate(cfg: TrainConfig) -> None:
     if len(cfg.loss.weights) != 2:
         raise InputError(f"config loss.weights needs 2 weights (bilinear 1/8 flow, convex flow), "
                          f"got {list(cfg.loss.weights)}")
+    if len(cfg.loss.s16_weights) != 2 or any(not w >= 0 for w in cfg.loss.s16_weights):
+        raise InputError(f"config loss.s16_weights needs 2 weights >= 0 (global matching, flow self-attention), "
+                         f"got {list(cfg.loss.s16_weights)}")
     known_sets = ("synthetic", "motorcycle", "chairs", "things", "sintel", "kitti")
     for name in cfg.val.sets:
         if name not in known_sets:

@@ -206,14 +206,16 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
     t0 = time.monotonic()
     window = {"loss": 0.0, "epe": 0.0, "n": 0, "t": time.monotonic()}
     set_train_mode(net, cfg.model.batch_norm)
+    aux = any(w != 0 for w in cfg.loss.s16_weights)
+    weights = (*cfg.loss.s16_weights, *cfg.loss.weights) if aux else cfg.loss.weights
     batches = iter(loader)
     try:
         with _stop_signals() as signals:
             while step < cfg.max_steps:
                 img0, img1, flow, valid = (t.to(info.device, non_blocking=True) for t in next_batch(batches))
                 with autocast(cfg.precision, info.device):
-                    preds = net(img0, img1)
-                loss, metrics = flow_loss(preds, flow, valid, weights=cfg.loss.weights, max_flow=cfg.loss.max_flow)
+                    preds = net(img0, img1, output="all" if aux else "full")
+                loss, metrics = flow_loss(preds, flow, valid, weights=weights, max_flow=cfg.loss.max_flow)
                 optimizer.zero_grad(set_to_none=True)
                 scaler.scale(loss).backward()
                 scaler.unscale_(optimizer)

@@ -1,0 +1,196 @@
+"""NeuFlow compiled by OpenVINO: the fastest CPU path measured on this project's machines.
+
+OpenVINO fuses the network's many small elementwise operations into its convolution and matrix
+kernels and, with ``precision="bf16"``, runs them on the AMX matrix units of recent Intel CPUs.
+:class:`OpenVinoFlowModel` wraps a :class:`~neuflow.NeuFlow` and offers the same calls
+(``model(img0, img1, output=...)``, ``encode``, ``decode``), so :func:`neuflow.estimate_flow`,
+:class:`neuflow.FlowStream` and ``neuflow infer --backend openvino`` use it like the PyTorch model.
+
+The network is exported through ONNX (see :mod:`neuflow.export`) and compiled for static
+shapes, as three graphs:
+
+* ``pair``: ``(img0, img1)`` -> the flow, the whole network (one backbone call on both images);
+* ``encode``: image ``[B, 3, H, W]`` -> padded 1/8 and 1/16 features (and the upsampler context);
+* ``decode``: the features of two frames -> the flow (``"full"``: ``[B, 2, H, W]``; ``"s8"``:
+  the refined 1/8 flow ``[B, 2, H'/8, W'/8]``). ``encode`` and ``decode`` serve stream mode.
+
+Each new input size (and batch) is exported and compiled once, on first use (about 2-5 s on 2
+cores), then cached in the object. OpenVINO is optional: ``pip install 'neuflow[openvino]'``.
+"""
+
+from __future__ import annotations
+
+import io
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn as nn
+from torch import Tensor
+
+from ._checks import check_image_pair
+from .errors import InputError, MissingFileError
+from .models import NeuFlow, Padding
+from .models.neuflow import FrameFeatures
+from .precision import cpu_has_native_bf16
+
+PRECISIONS = ("auto", "fp32", "bf16")
+_HINTS = {"fp32": "f32", "bf16": "bf16"}
+
+
+def _import_openvino() -> Any:
+    try:
+        import openvino
+    except ImportError as exc:
+        raise MissingFileError("the OpenVINO backend needs the openvino package; install it with: "
+                               "pip install 'neuflow[openvino]'") from exc
+    return openvino
+
+
+def resolve_openvino_precision(precision: str) -> str:
+    """``"auto"`` -> ``"bf16"`` on CPUs with native bfloat16 (AMX, AVX512-BF16), else ``"fp32"``."""
+    if precision not in PRECISIONS:
+        raise InputError(f"the OpenVINO backend's precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision == "auto":
+        return "bf16" if cpu_has_native_bf16() else "fp32"
+    return precision
+
+
+class _Encoder(nn.Module):
+    """``img [B, 3, H, W]`` -> ``(s8, s16[, context])`` of the padded image."""
+
+    def __init__(self, model: NeuFlow, padding: str, context: bool) -> None:
+        super().__init__()
+        self.model, self.padding, self.context = model, padding, context
+
+    def forward(self, img: Tensor) -> tuple[Tensor, ...]:
+        f = self.model._encode(img, padding=self.padding, context=self.context)
+        return (f.s8, f.s16, f.context) if self.context else (f.s8, f.s16)
+
+
+class _Decoder(nn.Module):
+    """Features of frames 0 and 1 -> the flow of the pair (one output)."""
+
+    def __init__(self, model: NeuFlow, pad: Padding, output: str) -> None:
+        super().__init__()
+        self.model, self.pad, self.output = model, pad, output
+
+    def forward(self, s8_0: Tensor, s16_0: Tensor, s8_1: Tensor, s16_1: Tensor,
+                context: Tensor | None = None) -> Tensor:
+        frame0 = FrameFeatures(s8_0, s16_0, context, self.pad)
+        frame1 = FrameFeatures(s8_1, s16_1, None, self.pad)
+        return self.model.decode(frame0, frame1, output=self.output)[-1]
+
+
+class _Pair(nn.Module):
+    """``(img0, img1) -> flow``: the whole eval-mode network, one backbone call on both images."""
+
+    def __init__(self, model: NeuFlow, padding: str, output: str) -> None:
+        super().__init__()
+        self.model, self.padding, self.output = model, padding, output
+
+    def forward(self, img0: Tensor, img1: Tensor) -> Tensor:
+        return self.model(img0, img1, output=self.output, padding=self.padding)[-1]
+
+
+class OpenVinoFlowModel:
+    """A NeuFlow run by OpenVINO on the CPU, called like the PyTorch model.
+
+    Args:
+        model: the network (copied to CPU float32 in eval mode; not modified).
+        precision: ``"auto"`` (bf16 on CPUs with native bfloat16, else fp32), ``"fp32"`` or
+            ``"bf16"`` (OpenVINO's inference precision hint).
+        threads: CPU threads for inference (default: ``torch.get_num_threads()``).
+
+    Shape:
+        ``model(img0, img1, output="full"|"s8")``: float ``[B, 3, H, W]`` RGB 0..255 ->
+        ``[flow]`` as :meth:`neuflow.NeuFlow.forward` in eval mode (CPU float32 tensors).
+
+    Example:
+        >>> fast = OpenVinoFlowModel(neuflow.load_model(None))  # doctest: +SKIP
+        >>> flow = neuflow.estimate_flow(img0, img1, model=fast)  # doctest: +SKIP
+    """
+
+    is_compiled = True
+
+    def __init__(self, model: NeuFlow, *, precision: str = "auto", threads: int | None = None) -> None:
+        ov = _import_openvino()
+        if not isinstance(model, NeuFlow):
+            raise InputError(f"model must be a neuflow.NeuFlow, got {type(model).__name__}")
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+            raise InputError(f"threads must be a positive integer or None, got {threads!r}")
+        from .export import cpu_copy
+
+        self.precision = resolve_openvino_precision(precision)
+        self.threads = threads or torch.get_num_threads()
+        self.net = cpu_copy(model)
+        self.config = dict(model.config)
+        self._ov, self._core = ov, ov.Core()
+        self._compiled: dict[tuple, Any] = {}
+
+    def _compile(self, key: tuple, module: nn.Module, example: tuple[Tensor, ...], names: list[str]) -> Any:
+        compiled = self._compiled.get(key)
+        if compiled is None:
+            from .export import onnx_export
+
+            # eval() matters: the exporter restores the wrapper's training flag on every child
+            # afterwards, and a freshly made wrapper is in train mode (BatchNorm would then update
+            # its running statistics on the next eager call of self.net)
+            module.eval()
+            buffer = io.BytesIO()  # in memory: no temporary file to run out of space or permission for
+            onnx_export(module, example, buffer, input_names=names, output_names=None)
+            buffer.seek(0)
+            ov_model = self._ov.convert_model(buffer)
+            compiled = self._core.compile_model(ov_model, "CPU", {
+                "INFERENCE_PRECISION_HINT": _HINTS[self.precision], "INFERENCE_NUM_THREADS": self.threads,
+                "PERFORMANCE_HINT": "LATENCY"})
+            self._compiled[key] = compiled
+        return compiled
+
+    @staticmethod
+    def _run(compiled: Any, inputs: list[Tensor]) -> list[Tensor]:
+        result = compiled([np.ascontiguousarray(x.detach().float().cpu().numpy()) for x in inputs])
+        return [torch.from_numpy(np.asarray(result[out])) for out in compiled.outputs]
+
+    def encode(self, img: Tensor, *, padding: str = "sintel", context: bool = True) -> FrameFeatures:
+        """As :meth:`neuflow.NeuFlow.encode`: the per-frame features (CPU float32 tensors)."""
+        check_image_pair(img, img)
+        if padding not in ("sintel", "kitti"):
+            raise InputError(f"padding must be 'sintel' or 'kitti', got {padding!r}")
+        b, _, h, w = img.shape
+        key = ("encode", b, h, w, padding, context)
+        compiled = self._compile(key, _Encoder(self.net, padding, context), (torch.zeros(b, 3, h, w),), ["img"])
+        out = self._run(compiled, [img])
+        return FrameFeatures(s8=out[0], s16=out[1], context=out[2] if context else None,
+                             padding=Padding.for_size(h, w, mode=padding))
+
+    def decode(self, frame0: FrameFeatures, frame1: FrameFeatures, *, output: str = "full") -> list[Tensor]:
+        """As :meth:`neuflow.NeuFlow.decode` for ``output="full"`` or ``"s8"``."""
+        if output not in ("full", "s8"):
+            raise InputError(f"the OpenVINO backend's output must be 'full' or 's8', got {output!r}")
+        if frame0.s8.shape != frame1.s8.shape or frame0.padding != frame1.padding:
+            raise InputError(f"the two frames have different sizes: features {list(frame0.s8.shape)} "
+                             f"and {list(frame1.s8.shape)}")
+        if output == "full" and frame0.context is None:
+            raise InputError("frame0 was encoded with context=False; its full-resolution flow needs context=True")
+        inputs = [frame0.s8, frame0.s16, frame1.s8, frame1.s16]
+        if output == "full":
+            inputs.append(frame0.context)
+        key = ("decode", tuple(frame0.s8.shape), tuple(frame0.s16.shape), frame0.padding, output)
+        module = _Decoder(self.net, frame0.padding, output)
+        names = ["s8_0", "s16_0", "s8_1", "s16_1", "context"][:len(inputs)]
+        compiled = self._compile(key, module, tuple(torch.zeros_like(x, dtype=torch.float32) for x in inputs), names)
+        return self._run(compiled, inputs)
+
+    def __call__(self, img0: Tensor, img1: Tensor, *, output: str = "full", padding: str = "sintel") -> list[Tensor]:
+        """As :meth:`neuflow.NeuFlow.forward` in eval mode, for ``output="full"`` or ``"s8"``."""
+        check_image_pair(img0, img1)
+        if output not in ("full", "s8"):
+            raise InputError(f"the OpenVINO backend's output must be 'full' or 's8', got {output!r}")
+        if padding not in ("sintel", "kitti"):
+            raise InputError(f"padding must be 'sintel' or 'kitti', got {padding!r}")
+        b, _, h, w = img0.shape
+        example = (torch.zeros(b, 3, h, w), torch.zeros(b, 3, h, w))
+        compiled = self._compile(("pair", b, h, w, padding, output), _Pair(self.net, padding, output), example,
+                                 ["img0", "img1"])
+        return self._run(compiled, [img0, img1])

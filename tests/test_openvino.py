@@ -1,0 +1,160 @@
+"""The OpenVINO backend: equal to PyTorch in fp32, within the accuracy bound in bf16, wired into the API and CLIs."""
+
+from __future__ import annotations
+
+import builtins
+
+import numpy as np
+import pytest
+import torch
+
+import neuflow
+from neuflow import bench
+from neuflow.errors import InputError, MissingFileError
+from neuflow.infer import AUTO_OPENVINO_MIN_FRAMES, InferConfig, _open_source, _resolve_infer_backend, demo_pair
+from neuflow.models.neuflow import FrameFeatures
+from neuflow.precision import cpu_has_native_bf16
+
+ov = pytest.importorskip("openvino")
+from neuflow.openvino_model import OpenVinoFlowModel  # noqa: E402
+
+ATOL = 1e-4
+
+
+def _frames(h: int, w: int, b: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(1)
+    img0 = torch.rand(b, 3, h, w, generator=g) * 255
+    return img0, torch.roll(img0, shifts=(1, 2), dims=(2, 3))
+
+
+@pytest.fixture(scope="module")
+def fp32(model):
+    return OpenVinoFlowModel(model, precision="fp32", threads=1)
+
+
+@pytest.mark.parametrize("size", [(64, 96), (72, 100)], ids=["multiple-of-16", "padded"])
+@pytest.mark.parametrize("output", ["full", "s8"])
+def test_fp32_pair_equals_pytorch(model, fp32, size, output):
+    img0, img1 = _frames(*size)
+    with torch.inference_mode():
+        ref = model(img0, img1, output=output)[-1]
+    got = fp32(img0, img1, output=output)[-1]
+    assert got.shape == ref.shape and got.dtype == torch.float32
+    assert float((got - ref).abs().max()) <= ATOL * max(1.0, float(ref.abs().max()))
+
+
+def test_fp32_encode_decode_equal_pytorch(model, fp32):
+    img0, img1 = _frames(64, 96)
+    with torch.inference_mode():
+        ref = model.decode(model.encode(img0), model.encode(img1, context=False), output="full")[-1]
+        ref_s8 = model(img0, img1, output="s8")[-1]
+    f0, f1 = fp32.encode(img0), fp32.encode(img1, context=False)
+    assert isinstance(f0, FrameFeatures) and f1.context is None
+    assert float((fp32.decode(f0, f1, output="full")[-1] - ref).abs().max()) <= ATOL * float(ref.abs().max())
+    assert float((fp32.decode(f0, f1, output="s8")[-1] - ref_s8).abs().max()) <= ATOL * float(ref_s8.abs().max())
+    with pytest.raises(InputError, match="frame0 was encoded with context=False"):
+        fp32.decode(f1, f0, output="full")
+
+
+def test_compiled_graphs_are_cached_per_size(model):
+    fast = OpenVinoFlowModel(model, precision="fp32", threads=1)
+    img0, img1 = _frames(64, 96)
+    fast(img0, img1)
+    fast(img1, img0)
+    assert len(fast._compiled) == 1
+    assert not fast.net.training  # the exporter must not leave the network in train mode
+    with torch.inference_mode():
+        fast.net(img0, img1)  # in train mode this would update BatchNorm's running statistics
+    img2, img3 = _frames(48, 64)
+    got = fast(img2, img3)[-1]
+    assert len(fast._compiled) == 2
+    with torch.inference_mode():
+        ref = model(img2, img3)[-1]
+    assert float((got - ref).abs().max()) <= ATOL * max(1.0, float(ref.abs().max()))
+
+
+@pytest.mark.skipif(not cpu_has_native_bf16(), reason="bf16 is emulated (slow) on CPUs without AMX/AVX512-BF16")
+def test_bf16_changes_epe_by_under_one_percent_on_the_real_pair():
+    model = neuflow.load_model(None)
+    img0, img1, flow, valid = demo_pair()
+    gt, mask = torch.from_numpy(flow).permute(2, 0, 1), torch.from_numpy(valid)
+    x0, x1 = (torch.from_numpy(i).permute(2, 0, 1)[None].float() for i in (img0, img1))
+
+    def epe(pred: torch.Tensor) -> float:
+        return float(torch.linalg.norm(pred[0] - gt, dim=0)[mask].mean())
+
+    with torch.inference_mode():
+        ref = epe(model(x0, x1)[-1])
+    got = epe(OpenVinoFlowModel(model, precision="bf16")(x0, x1)[-1])
+    assert abs(got - ref) < 0.01 * ref, (ref, got)
+
+
+def test_estimate_flow_and_stream_with_openvino(model):
+    frames = [np.random.default_rng(i).integers(0, 255, (64, 96, 3), np.uint8) for i in range(3)]
+    torch_flows = [neuflow.estimate_flow(a, b, model=model, device="cpu", precision="fp32")
+                   for a, b in zip(frames, frames[1:])]
+    ov_pair = neuflow.estimate_flow(frames[0], frames[1], model=model, precision="fp32", backend="openvino")
+    np.testing.assert_allclose(ov_pair, torch_flows[0], atol=1e-3)
+    stream = neuflow.FlowStream(model, precision="fp32", backend="openvino")
+    assert stream.push(frames[0]) is None
+    streamed = [stream.push(f) for f in frames[1:]]
+    for a, b in zip(streamed, torch_flows):
+        np.testing.assert_allclose(a, b, atol=1e-3)
+    s8 = neuflow.FlowStream(model, precision="fp32", backend="openvino", output="s8").push_many(frames)
+    ref_s8 = neuflow.estimate_flow(frames[0], frames[1], model=model, device="cpu", precision="fp32", output="s8")
+    np.testing.assert_allclose(s8[0], ref_s8, atol=1e-3)
+
+
+def test_openvino_errors(model, monkeypatch):
+    with pytest.raises(InputError, match=r"the OpenVINO backend's precision must be one of auto, fp32, bf16, "
+                                         r"got 'fp16'"):
+        OpenVinoFlowModel(model, precision="fp16")
+    with pytest.raises(InputError, match="model must be a neuflow.NeuFlow, got str"):
+        OpenVinoFlowModel("weights.pt")
+    with pytest.raises(InputError, match="output must be 'full' or 's8', got 'all'"):
+        OpenVinoFlowModel(model, precision="fp32")(*_frames(64, 96), output="all")
+    with pytest.raises(InputError, match="backend must be one of torch, openvino, auto, got 'tensorrt'"):
+        neuflow.estimate_flow(np.zeros((64, 64, 3), np.uint8), np.zeros((64, 64, 3), np.uint8), model=model,
+                              backend="tensorrt")
+    real_import = builtins.__import__
+
+    def no_openvino(name, *args, **kwargs):
+        if name == "openvino":
+            raise ImportError("No module named 'openvino'", name="openvino")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_openvino)
+    with pytest.raises(MissingFileError, match=r"needs the openvino package; install it with: "
+                                               r"pip install 'neuflow\[openvino\]'"):
+        OpenVinoFlowModel(model)
+
+
+def test_infer_auto_backend_picks_openvino_for_long_inputs_only(tmp_path):
+    import cv2
+
+    for i in range(AUTO_OPENVINO_MIN_FRAMES):
+        cv2.imwrite(str(tmp_path / f"f{i}.png"), np.full((32, 32, 3), i, np.uint8))
+    pair = InferConfig(inputs=(str(tmp_path / "f0.png"), str(tmp_path / "f1.png")), output_dir=tmp_path / "o")
+    folder = InferConfig(inputs=(str(tmp_path),), output_dir=tmp_path / "o", device="cpu")
+    short = InferConfig(inputs=(str(tmp_path / "f1*.png"),), output_dir=tmp_path / "o")  # f1, f10..f19
+    assert _resolve_infer_backend(pair, _open_source(pair.inputs)) == "torch"
+    assert _resolve_infer_backend(short, _open_source(short.inputs)) == "torch"
+    assert _resolve_infer_backend(folder, _open_source(folder.inputs)) == "openvino"
+    forced = InferConfig(inputs=folder.inputs, output_dir=tmp_path / "o", backend="torch")
+    assert _resolve_infer_backend(forced, _open_source(forced.inputs)) == "torch"
+    with pytest.raises(InputError, match="--backend onnxruntime and --onnx FILE go together"):
+        bad = InferConfig(inputs=folder.inputs, output_dir=tmp_path / "o", backend="onnxruntime")
+        _resolve_infer_backend(bad, _open_source(bad.inputs))
+
+
+def test_bench_openvino_rows_carry_fps_and_flops(model):
+    config = bench.BenchConfig(sizes=((48, 64),), modes=("pair", "stream"), precisions=("fp32",),
+                               backends=("eager", "openvino"), threads=1, warmup=0, repeats=2, peers=(),
+                               memory=False, yardstick=False)
+    report = bench.run_benchmark({"neuflow": model}, config)
+    rows = {(r.backend, r.mode): r for r in report.records}
+    assert set(rows) == {(b, m) for b in ("eager", "openvino") for m in ("pair", "stream")}
+    for mode in ("pair", "stream"):
+        eager, fast = rows[("eager", mode)], rows[("openvino", mode)]
+        assert fast.fps > 0 and fast.note == ""
+        assert fast.gflops == pytest.approx(eager.gflops) and fast.params == eager.params
