@@ -158,3 +158,35 @@ def test_bench_openvino_rows_carry_fps_and_flops(model):
         eager, fast = rows[("eager", mode)], rows[("openvino", mode)]
         assert fast.fps > 0 and fast.note == ""
         assert fast.gflops == pytest.approx(eager.gflops) and fast.params == eager.params
+
+
+def test_cli_infer_and_eval_with_openvino(tmp_path, capsys):
+    import json
+
+    import cv2
+
+    from neuflow.cli import main
+    from neuflow.io import read_flow
+
+    rng = np.random.default_rng(0)
+    frame = cv2.GaussianBlur(rng.integers(0, 255, (64, 96, 3), np.uint8), (5, 5), 0)
+    cv2.imwrite(str(tmp_path / "a.png"), frame)
+    cv2.imwrite(str(tmp_path / "b.png"), np.roll(frame, 2, axis=1))
+    flows = {}
+    for backend in ("torch", "openvino"):
+        out = tmp_path / backend
+        assert main(["infer", str(tmp_path / "a.png"), str(tmp_path / "b.png"), "-o", str(out), "--backend", backend,
+                     "--precision", "fp32", "--no-progress"]) == 0
+        flows[backend] = read_flow(out / "a.flo")[0]
+    np.testing.assert_allclose(flows["openvino"], flows["torch"], atol=1e-3)
+    epe = {}
+    for backend in ("torch", "openvino"):
+        path = tmp_path / f"{backend}.json"
+        assert main(["eval", "--dataset", "synthetic", "--count", "2", "--size", "64x96", "--backend", backend,
+                     "--json", str(path), "--no-progress"]) == 0
+        epe[backend] = json.loads(path.read_text())["metrics"]["epe"]
+    assert epe["openvino"] == pytest.approx(epe["torch"], abs=1e-3)
+    capsys.readouterr()
+    assert main(["eval", "--dataset", "synthetic", "--count", "1", "--size", "64x96", "--backend", "openvino",
+                 "--precision", "fp16", "--no-progress"]) == 2
+    assert "the OpenVINO backend's precision must be one of auto, fp32, bf16, got 'fp16'" in capsys.readouterr().err

@@ -18,6 +18,7 @@ from neuflow import neuflow_test
 from neuflow.checkpoint import load_model
 from neuflow.errors import CheckpointError, FileFormatError, InputError, MissingFileError
 from neuflow.train import fit, flow_loss, load_config, lr_factor
+from neuflow.train.loss import matching_loss
 from neuflow.train.config import ScheduleConfig, apply_overrides, config_to_dict
 from neuflow.train.data import StepSampler, build_train_dataset
 from neuflow.train.export import export_weights
@@ -171,6 +172,32 @@ def test_auxiliary_s16_loss_adds_two_terms(tmp_path):
     assert official.losses[0] < aux.losses[0]  # the same first batch, with two more L1 terms
     with pytest.raises(InputError, match=r"loss\.s16_weights needs 2 weights >= 0 .* got \[-1\.0, 0\.0\]"):
         load_config(None, ["loss.s16_weights=[-1,0]"])
+
+
+def test_matching_loss_is_zero_for_a_sharp_right_match_and_large_for_a_wrong_one():
+    torch.manual_seed(0)
+    f1 = torch.randn(2, 64, 4, 6) * 3  # distinct features: the softmax is sharp
+    f0 = torch.roll(f1, -1, dims=3)  # image-0 cell x looks like image-1 cell x + 1
+    flow = torch.zeros(2, 2, 64, 96)
+    flow[:, 0] = 16.0  # one cell to the right
+    valid = torch.ones(2, 64, 96)
+    assert float(matching_loss(f0, f1, flow, valid)) < 1e-3  # the last column's match is outside: not counted
+    assert float(matching_loss(f0, f1, flow * 0, valid)) > 30
+    half = flow.clone()
+    half[:, 0] = 8.0  # half a cell: the target is split between x and x + 1
+    assert float(matching_loss(f0, f1, half, valid)) == pytest.approx(
+        0.5 * float(matching_loss(f0, f1, flow * 0, valid)), rel=0.05)
+    assert float(matching_loss(f0, f1, flow, valid * 0)) == 0.0
+
+
+def test_fit_with_matching_loss_logs_it(tmp_path):
+    base = ["data.length=2", "data.crop=[64,96]", "max_steps=2", "val.every=1000", "checkpoint_every=1000",
+            "precision=fp32", "schedule.kind=constant", "log.every=1"]
+    official = fit(tiny(tmp_path, *base, name="official"))
+    matched = fit(tiny(tmp_path, *base, "loss.match_weight=1.0", name="match"))
+    assert matched.losses[0] > official.losses[0]  # the same first batch plus a cross-entropy term
+    rows = [json.loads(line) for line in (tmp_path / "match/log.jsonl").read_text().splitlines()]
+    assert all(r["match_loss"] > 0 for r in rows if r["kind"] == "train")
 
 
 def test_resume_continues_exactly(tmp_path):

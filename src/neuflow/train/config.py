@@ -147,11 +147,15 @@ class LossConfig:
             upsampled to full resolution). ``(0, 0)``, the default, is the official loss. A short
             training run needs them: without a direct signal the 7x7 refinement learns to cover
             motions up to its +-24 px reach and the global branch stays flat.
+        match_weight: weight of a cross-entropy loss on the global matching's softmax against the
+            ground-truth match (:func:`neuflow.train.loss.matching_loss`; not in the official loss,
+            0 turns it off). It trains the matching features much faster than any L1 term.
     """
 
     weights: tuple[float, ...] = (0.2, 1.0)
     max_flow: float = 400.0
     s16_weights: tuple[float, float] = (0.0, 0.0)
+    match_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -257,6 +261,8 @@ def _validate(cfg: TrainConfig) -> None:
     if len(cfg.loss.s16_weights) != 2 or any(not w >= 0 for w in cfg.loss.s16_weights):
         raise InputError(f"config loss.s16_weights needs 2 weights >= 0 (global matching, flow self-attention), "
                          f"got {list(cfg.loss.s16_weights)}")
+    if not cfg.loss.match_weight >= 0:
+        raise InputError(f"config loss.match_weight must be >= 0, got {cfg.loss.match_weight}")
     known_sets = ("synthetic", "motorcycle", "chairs", "things", "sintel", "kitti")
     for name in cfg.val.sets:
         if name not in known_sets:

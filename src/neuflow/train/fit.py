@@ -13,6 +13,7 @@ from typing import Any, Iterator
 
 import torch
 import torch.nn as nn
+from torch import Tensor
 from torch.nn.parallel import DistributedDataParallel
 
 from ..checkpoint import load_state_dict_checked, read_checkpoint
@@ -23,7 +24,7 @@ from . import distributed as dist_utils
 from .config import TrainConfig, config_to_dict, save_config
 from .data import build_loader, build_train_dataset, build_val_sets, next_batch
 from .logger import RunLogger
-from .loss import flow_loss
+from .loss import flow_loss, matching_loss
 from .schedule import build_scheduler
 from .state import (load_training_checkpoint, prune_step_checkpoints, resolve_resume, rng_state,
                     save_training_checkpoint, set_rng_state, step_checkpoint_path)
@@ -208,14 +209,22 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
     set_train_mode(net, cfg.model.batch_norm)
     aux = any(w != 0 for w in cfg.loss.s16_weights)
     weights = (*cfg.loss.s16_weights, *cfg.loss.weights) if aux else cfg.loss.weights
+    matched: list[tuple[Tensor, Tensor]] = []  # the cross-attended 1/16 features of this step's forward
+    if cfg.loss.match_weight > 0:  # the model is fit's own: the hook goes with it
+        model.cross_attn_s16.register_forward_hook(lambda m, _i, out: matched.append(out) if m.training else None)
     batches = iter(loader)
     try:
         with _stop_signals() as signals:
             while step < cfg.max_steps:
                 img0, img1, flow, valid = (t.to(info.device, non_blocking=True) for t in next_batch(batches))
+                matched.clear()
                 with autocast(cfg.precision, info.device):
                     preds = net(img0, img1, output="all" if aux else "full")
                 loss, metrics = flow_loss(preds, flow, valid, weights=weights, max_flow=cfg.loss.max_flow)
+                if matched:
+                    match = matching_loss(*matched.pop(), flow, valid, max_flow=cfg.loss.max_flow)
+                    metrics["match_loss"] = float(match)
+                    loss = loss + cfg.loss.match_weight * match
                 optimizer.zero_grad(set_to_none=True)
                 scaler.scale(loss).backward()
                 scaler.unscale_(optimizer)
@@ -230,6 +239,7 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
                 window["loss"] += loss_value
                 window["epe"] += metrics["epe"] if math.isfinite(metrics["epe"]) else 0.0
                 window["n"] += 1
+                window["match"] = window.get("match", 0.0) + metrics.get("match_loss", 0.0)
 
                 if step % cfg.log.every == 0 or step == cfg.max_steps:
                     mean_loss, mean_epe = dist_utils.mean_over_ranks(
@@ -241,7 +251,9 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
                         logger.row("train", step, {"loss": mean_loss, "epe": mean_epe, "lr": lr,
                                                    "grad_norm": grad_norm, "steps_per_s": speed,
                                                    "img_per_s": speed * cfg.data.batch_size * info.world_size,
-                                                   "elapsed_s": elapsed + now - t0})
+                                                   "elapsed_s": elapsed + now - t0,
+                                                   **({"match_loss": window["match"] / window["n"]}
+                                                      if cfg.loss.match_weight > 0 else {})})
                         logger.progress(step, {"loss": f"{mean_loss:.3f}", "epe": f"{mean_epe:.2f}",
                                                "lr": f"{lr:.2e}", "it/s": f"{speed:.2f}"})
                     window = {"loss": 0.0, "epe": 0.0, "n": 0, "t": time.monotonic()}
