@@ -10,7 +10,7 @@ import neuflow
 from neuflow.models.attention import _tokens
 from neuflow.models.geometry import bilinear_warp
 from neuflow.models.matching import global_correlation_softmax
-from neuflow.models.refine import local_correlation, local_correlation_reference
+from neuflow.models.refine import local_correlation, local_correlation_gather, local_correlation_reference
 from reference import formula_state_dict, load_case, schema
 
 ATOL = 1e-4
@@ -220,8 +220,9 @@ def test_local_correlation_matches_direct_loop():
 @pytest.mark.parametrize("radius", [1, 3])
 def test_tiled_local_correlation_equals_direct_form(size, radius):
     f0, f1 = torch.randn(2, 2, 9, *size)
-    torch.testing.assert_close(local_correlation(f0, f1, radius), local_correlation_reference(f0, f1, radius),
-                               atol=1e-5, rtol=1e-5)
+    reference = local_correlation_reference(f0, f1, radius)
+    torch.testing.assert_close(local_correlation(f0, f1, radius), reference, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(local_correlation_gather(f0, f1, radius), reference, atol=1e-5, rtol=1e-5)
 
 
 def test_global_matching_recovers_integer_shift():

@@ -9,8 +9,9 @@ What does and does not export (torch 2.13, TorchScript-based exporter, opset 17)
 * ``F.scaled_dot_product_attention`` (as MatMul/Softmax) and ``F.grid_sample`` (ONNX
   ``GridSample``, opset >= 16) export.
 * The fast tiled :func:`neuflow.models.refine.local_correlation` uses strided views
-  (``Tensor.unfold``, ``as_strided``) that ONNX lacks, so during export it switches to its direct
-  form (49 shifted products; the same numbers).
+  (``Tensor.unfold``, ``as_strided``) that ONNX lacks, so during export it switches to
+  :func:`~neuflow.models.refine.local_correlation_gather`: the same tiled matrix products with the
+  windows cut by slices and the diagonals taken by a gather (the same numbers).
 * The padding to a multiple of 16 is computed from Python integers (``Padding.for_size``) and is
   therefore frozen into the graph at the traced size. So a static export is exact for its size,
   and a dynamic export is traced at a multiple of 16 and valid for inputs whose sides are

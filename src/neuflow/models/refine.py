@@ -28,8 +28,8 @@ def local_correlation(feat0: Tensor, feat1: Tensor, radius: int = 3) -> Tensor:
         torch.Size([1, 49, 6, 6])
     """
     if torch.onnx.is_in_onnx_export():
-        # ONNX has no strided views (unfold / as_strided): export the direct form
-        return local_correlation_reference(feat0, feat1, radius)
+        # ONNX has no strided views (unfold / as_strided): the same products with slices and a gather
+        return local_correlation_gather(feat0, feat1, radius)
     b, c, h, w = feat0.shape
     k = 2 * radius + 1
     tile = min(w, _CORR_TILE)
@@ -55,6 +55,32 @@ def local_correlation(feat0: Tensor, feat1: Tensor, radius: int = 3) -> Tensor:
 #: Column tile of :func:`local_correlation`: wider tiles waste more products, narrower ones
 #: make smaller matrix products.
 _CORR_TILE = 32
+
+
+def local_correlation_gather(feat0: Tensor, feat1: Tensor, radius: int = 3) -> Tensor:
+    """:func:`local_correlation` from operations that ONNX has (the export path; same numbers).
+
+    For each row offset ``dy``, every row of ``feat0`` is multiplied with the whole padded row of
+    ``feat1`` (one matrix product per image row, ``W x (W + 2r)``) and the ``2r + 1`` diagonals are
+    taken with a gather, instead of the tiles, ``unfold`` and ``as_strided`` of the eager path.
+    Whole rows keep every size symbolic, so dynamic-shape exports work; the products cost
+    ``(W + 2r) / (2r + 1)`` times the direct form's multiply-adds (about 1-2 % of the network's).
+
+    Shape:
+        feat0, feat1 ``[B, C, H, W]`` -> ``[B, (2r+1)^2, H, W]``
+    """
+    b, c, h, w = feat0.shape
+    k = 2 * radius + 1
+    queries = feat0.permute(0, 2, 3, 1).reshape(b * h, w, c)  # [B*H, W, C]
+    padded = F.pad(feat1, (radius, radius, radius, radius))  # [B, C, H + 2r, W + 2r]
+    columns = torch.arange(w, device=feat0.device)[:, None] + torch.arange(k, device=feat0.device)  # [W, k]
+    rows_out = []
+    for dy in range(k):
+        keys = padded[:, :, dy:dy + h].permute(0, 2, 1, 3).reshape(b * h, c, w + 2 * radius)  # [B*H, C, W+2r]
+        prod = torch.bmm(queries, keys)  # [B*H, W, W + 2r]
+        rows_out.append(torch.gather(prod, 2, columns.expand(b * h, w, k)))  # [B*H, W, k]: dx = -r..r
+    corr = torch.stack(rows_out, dim=2)  # [B*H, W, k (dy), k (dx)]
+    return corr.reshape(b, h, w, k * k).permute(0, 3, 1, 2)
 
 
 def local_correlation_reference(feat0: Tensor, feat1: Tensor, radius: int = 3) -> Tensor:
