@@ -279,6 +279,7 @@ def test_export_weights_and_card(tmp_path):
     assert set(ckpt) == {"format", "version", "model", "model_config", "meta"}  # slim: no optimizer
     card = (tmp_path / "w.md").read_text()
     assert "| steps | 2 of 2 |" in card and "synthetic/epe" in card and "neuflow train --resume" in card
+    assert "| loss | L1 on [bilinear 1/8, convex] flows, weights [0.2, 1.0] |" in card
 
 
 def test_cli_sigterm_saves_a_checkpoint_and_resume_from_it(tmp_path):

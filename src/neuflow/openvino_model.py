@@ -15,7 +15,9 @@ shapes, as three graphs:
   the refined 1/8 flow ``[B, 2, H'/8, W'/8]``). ``encode`` and ``decode`` serve stream mode.
 
 Each new input size (and batch) is exported and compiled once, on first use (about 2-5 s on 2
-cores), then cached in the object. OpenVINO is optional: ``pip install 'neuflow[openvino]'``.
+cores), then cached in the object. A compiled graph keeps its intermediate buffers allocated: at
+540x960 a call needs about 240 MB against 127 MB for the PyTorch fp32 model (benchmarks/README.md).
+OpenVINO is optional: ``pip install 'neuflow[openvino]'``.
 """
 
 from __future__ import annotations

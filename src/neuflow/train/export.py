@@ -31,6 +31,16 @@ def weights_meta(ckpt: dict[str, Any], source: str) -> dict[str, Any]:
     }
 
 
+def _loss_text(loss: dict[str, Any]) -> str:
+    text = f"L1 on [bilinear 1/8, convex] flows, weights {list(loss.get('weights', (0.2, 1.0)))}"
+    s16 = list(loss.get("s16_weights", (0.0, 0.0)))
+    if any(s16):
+        text += f"; 1/16 matching and propagated flows, weights {s16}"
+    if loss.get("match_weight"):
+        text += f"; matching cross-entropy, weight {loss['match_weight']}"
+    return text
+
+
 def model_card(meta: dict[str, Any], *, title: str) -> str:
     """A short Markdown model card from :func:`weights_meta`."""
     data = meta["train_data"]
@@ -47,6 +57,7 @@ def model_card(meta: dict[str, Any], *, title: str) -> str:
         f"| optimiser | AdamW lr {meta['optim'].get('lr')}, wd {meta['optim'].get('weight_decay')}, "
         f"clip {meta['optim'].get('grad_clip')} |",
         f"| schedule | {meta['schedule'].get('kind')} |",
+        f"| loss | {_loss_text(meta['train_config'].get('loss', {}))} |",
         "", "## Validation at the last checkpoint", "",
         "| metric | value |", "| --- | --- |",
     ]
