@@ -305,13 +305,18 @@ def test_mixing_with_multipliers(tmp_path):
     assert batch[0].shape == (4, 3, *SIZE) and batch[3].shape == (4, *SIZE)
 
 
-def test_stage_mixtures(tmp_path):
-    root = tmp_path / "datasets"
+def make_dataset_trees(root: Path) -> Path:
+    """Small fake trees of all five official datasets under ``root``, in their default folder names."""
     make_chairs(root / "FlyingChairs_release")
     make_things(root / "FlyingThings3D")
     make_sintel(root / "Sintel")
     make_kitti(root / "KITTI")
     make_hd1k(root / "HD1K")
+    return root
+
+
+def test_stage_mixtures(tmp_path):
+    root = make_dataset_trees(tmp_path / "datasets")
     crop = (16, 24)
     mixed = stages.build_stage_dataset("mixed", root, crop_size=crop, seed=0)
     assert len(mixed) == 40 * 5 + 40 * 5 + 200 * 3 + 10 * 6 + 12 + 12

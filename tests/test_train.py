@@ -330,14 +330,8 @@ def test_stage_configs_build_their_datasets_from_fake_trees(tmp_path, stage):
 
 
 def _fake_trees(tmp_path: Path) -> Path:
-    from test_datasets import make_chairs, make_hd1k, make_kitti, make_sintel, make_things
-    root = tmp_path / "datasets"
-    make_chairs(root / "FlyingChairs_release")
-    make_things(root / "FlyingThings3D")
-    make_sintel(root / "Sintel")
-    make_kitti(root / "KITTI")
-    make_hd1k(root / "HD1K")
-    return root
+    from test_datasets import make_dataset_trees
+    return make_dataset_trees(tmp_path / "datasets")
 
 
 def test_custom_mixture_builds_from_fake_trees(tmp_path):

@@ -220,14 +220,18 @@ INFER_BACKENDS = ("auto", "torch", "openvino", "onnxruntime")
 AUTO_OPENVINO_MIN_FRAMES = 50
 
 
+def _check_backend(config: InferConfig) -> None:
+    if config.backend not in INFER_BACKENDS:
+        raise InputError(f"backend must be one of {', '.join(INFER_BACKENDS)}, got {config.backend!r}")
+    if config.backend != "auto" and (config.backend == "onnxruntime") != (config.onnx is not None):
+        raise InputError("--backend onnxruntime and --onnx FILE go together")
+
+
 def _resolve_infer_backend(config: InferConfig, source: _Source) -> str:
     """The backend ``run_infer`` uses (see :attr:`InferConfig.backend`)."""
     from .api import openvino_available
 
-    if config.backend not in INFER_BACKENDS:
-        raise InputError(f"backend must be one of {', '.join(INFER_BACKENDS)}, got {config.backend!r}")
-    if (config.backend == "onnxruntime") != (config.onnx is not None) and config.backend != "auto":
-        raise InputError("--backend onnxruntime and --onnx FILE go together")
+    _check_backend(config)
     if config.backend != "auto":
         return config.backend
     if config.onnx is not None:
@@ -335,6 +339,7 @@ def run_infer(config: InferConfig, *, model: Any = None) -> InferSummary:
         raise InputError(f"on_bad_frame must be 'stop' or 'skip', got {config.on_bad_frame!r}")
     if config.batch_size < 1:
         raise InputError(f"batch size must be >= 1, got {config.batch_size}")
+    _check_backend(config)
     source = _open_source(config.inputs)
     _check_output_dir(config.output_dir)
     backend = _resolve_infer_backend(config, source)

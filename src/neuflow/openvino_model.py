@@ -23,6 +23,7 @@ OpenVINO is optional: ``pip install 'neuflow[openvino]'``.
 from __future__ import annotations
 
 import io
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -56,6 +57,13 @@ def resolve_openvino_precision(precision: str) -> str:
     if precision == "auto":
         return "bf16" if cpu_has_native_bf16() else "fp32"
     return precision
+
+
+def _check_options(output: str, padding: str) -> None:
+    if output not in ("full", "s8"):
+        raise InputError(f"the OpenVINO backend's output must be 'full' or 's8', got {output!r}")
+    if padding not in ("sintel", "kitti"):
+        raise InputError(f"padding must be 'sintel' or 'kitti', got {padding!r}")
 
 
 class _Encoder(nn.Module):
@@ -130,10 +138,16 @@ class OpenVinoFlowModel:
         self._ov, self._core = ov, ov.Core()
         self._compiled: dict[tuple, Any] = {}
 
-    def _compile(self, key: tuple, module: nn.Module, example: tuple[Tensor, ...], names: list[str]) -> Any:
+    def _compile(self, key: tuple, make_module: Callable[[], nn.Module], shapes: list[tuple[int, ...]],
+                 names: list[str]) -> Any:
+        """The compiled graph for ``key``; on the first use of a key, ``make_module()`` is exported
+        with zero inputs of ``shapes`` and compiled (nothing is built on later calls)."""
         compiled = self._compiled.get(key)
         if compiled is None:
             from .export import onnx_export
+
+            module = make_module()
+            example = tuple(torch.zeros(shape) for shape in shapes)
 
             # eval() matters: the exporter restores the wrapper's training flag on every child
             # afterwards, and a freshly made wrapper is in train mode (BatchNorm would then update
@@ -157,19 +171,17 @@ class OpenVinoFlowModel:
     def encode(self, img: Tensor, *, padding: str = "sintel", context: bool = True) -> FrameFeatures:
         """As :meth:`neuflow.NeuFlow.encode`: the per-frame features (CPU float32 tensors)."""
         check_image_pair(img, img)
-        if padding not in ("sintel", "kitti"):
-            raise InputError(f"padding must be 'sintel' or 'kitti', got {padding!r}")
+        _check_options("full", padding)
         b, _, h, w = img.shape
-        key = ("encode", b, h, w, padding, context)
-        compiled = self._compile(key, _Encoder(self.net, padding, context), (torch.zeros(b, 3, h, w),), ["img"])
+        compiled = self._compile(("encode", b, h, w, padding, context), lambda: _Encoder(self.net, padding, context),
+                                 [(b, 3, h, w)], ["img"])
         out = self._run(compiled, [img])
         return FrameFeatures(s8=out[0], s16=out[1], context=out[2] if context else None,
                              padding=Padding.for_size(h, w, mode=padding))
 
     def decode(self, frame0: FrameFeatures, frame1: FrameFeatures, *, output: str = "full") -> list[Tensor]:
         """As :meth:`neuflow.NeuFlow.decode` for ``output="full"`` or ``"s8"``."""
-        if output not in ("full", "s8"):
-            raise InputError(f"the OpenVINO backend's output must be 'full' or 's8', got {output!r}")
+        _check_options(output, "sintel")
         if frame0.s8.shape != frame1.s8.shape or frame0.padding != frame1.padding:
             raise InputError(f"the two frames have different sizes: features {list(frame0.s8.shape)} "
                              f"and {list(frame1.s8.shape)}")
@@ -179,20 +191,16 @@ class OpenVinoFlowModel:
         if output == "full":
             inputs.append(frame0.context)
         key = ("decode", tuple(frame0.s8.shape), tuple(frame0.s16.shape), frame0.padding, output)
-        module = _Decoder(self.net, frame0.padding, output)
         names = ["s8_0", "s16_0", "s8_1", "s16_1", "context"][:len(inputs)]
-        compiled = self._compile(key, module, tuple(torch.zeros_like(x, dtype=torch.float32) for x in inputs), names)
+        compiled = self._compile(key, lambda: _Decoder(self.net, frame0.padding, output),
+                                 [tuple(x.shape) for x in inputs], names)
         return self._run(compiled, inputs)
 
     def __call__(self, img0: Tensor, img1: Tensor, *, output: str = "full", padding: str = "sintel") -> list[Tensor]:
         """As :meth:`neuflow.NeuFlow.forward` in eval mode, for ``output="full"`` or ``"s8"``."""
         check_image_pair(img0, img1)
-        if output not in ("full", "s8"):
-            raise InputError(f"the OpenVINO backend's output must be 'full' or 's8', got {output!r}")
-        if padding not in ("sintel", "kitti"):
-            raise InputError(f"padding must be 'sintel' or 'kitti', got {padding!r}")
+        _check_options(output, padding)
         b, _, h, w = img0.shape
-        example = (torch.zeros(b, 3, h, w), torch.zeros(b, 3, h, w))
-        compiled = self._compile(("pair", b, h, w, padding, output), _Pair(self.net, padding, output), example,
-                                 ["img0", "img1"])
+        compiled = self._compile(("pair", b, h, w, padding, output), lambda: _Pair(self.net, padding, output),
+                                 [(b, 3, h, w)] * 2, ["img0", "img1"])
         return self._run(compiled, [img0, img1])

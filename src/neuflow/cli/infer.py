@@ -57,13 +57,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ..errors import InputError
     from ..infer import InferConfig, run_infer
 
-    if args.backend not in ("auto", "onnxruntime") and args.onnx is not None:
-        raise InputError("--backend onnxruntime and --onnx FILE go together")
-    if args.backend == "onnxruntime" and args.onnx is None:
-        raise InputError("--backend onnxruntime and --onnx FILE go together")
     config = InferConfig(
         inputs=tuple(args.inputs), output_dir=args.output, formats=tuple(dict.fromkeys(args.formats)),
         weights=args.weights, onnx=args.onnx, backend=args.backend, device=args.device, precision=args.precision,

@@ -205,7 +205,7 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
 
     result = FitResult(start_step=step, step=step, last_val=last_val, stopped="error")
     t0 = time.monotonic()
-    window = {"loss": 0.0, "epe": 0.0, "n": 0, "t": time.monotonic()}
+    window = {"loss": 0.0, "epe": 0.0, "match": 0.0, "n": 0, "t": time.monotonic()}
     set_train_mode(net, cfg.model.batch_norm)
     aux = any(w != 0 for w in cfg.loss.s16_weights)
     weights = (*cfg.loss.s16_weights, *cfg.loss.weights) if aux else cfg.loss.weights
@@ -239,7 +239,7 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
                 window["loss"] += loss_value
                 window["epe"] += metrics["epe"] if math.isfinite(metrics["epe"]) else 0.0
                 window["n"] += 1
-                window["match"] = window.get("match", 0.0) + metrics.get("match_loss", 0.0)
+                window["match"] += metrics.get("match_loss", 0.0)
 
                 if step % cfg.log.every == 0 or step == cfg.max_steps:
                     mean_loss, mean_epe = dist_utils.mean_over_ranks(
@@ -256,7 +256,7 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
                                                       if cfg.loss.match_weight > 0 else {})})
                         logger.progress(step, {"loss": f"{mean_loss:.3f}", "epe": f"{mean_epe:.2f}",
                                                "lr": f"{lr:.2e}", "it/s": f"{speed:.2f}"})
-                    window = {"loss": 0.0, "epe": 0.0, "n": 0, "t": time.monotonic()}
+                    window = {"loss": 0.0, "epe": 0.0, "match": 0.0, "n": 0, "t": time.monotonic()}
 
                 validated = step % cfg.val.every == 0 or step == cfg.max_steps
                 if validated and logger is not None and val_sets:
