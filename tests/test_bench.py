@@ -42,7 +42,8 @@ def test_records_cover_every_combination(report):
         ("dis_ultrafast", "pair", "full"), ("farneback", "pair", "full"), ("raft_large", "pair", "full")}
     for r in report.records:
         if r.method == "raft_large" and r.median_s is None:
-            assert r.note == "not installed (needs torchvision)"
+            assert r.note in ("not installed (needs torchvision)",  # with torchvision: too small for RAFT
+                              f"failed: RAFT needs images of at least 128x128, got {SIZE[0]}x{SIZE[1]}")
             continue
         assert r.min_s <= r.median_s <= r.max_s and r.fps == pytest.approx(r.batch / r.median_s)
         assert (r.height, r.width) == SIZE and r.time_ratio_to_neuflow > 0
@@ -83,7 +84,7 @@ def test_json_markdown_and_plot(report, tmp_path):
     assert all(set(rec) == fields for rec in data["records"])
     assert data["environment"]["random_weights"] is True and data["environment"]["accuracy_dataset"]
     md = report.markdown()
-    assert md.count("\n| neuflow |") == 4 and "not installed" in md and "Machine yardstick" in md
+    assert md.count("\n| neuflow |") == 4 and ("not installed" in md or "RAFT needs" in md) and "Machine yardstick" in md
     bench.plot_epe_vs_fps(report, tmp_path / "fig.png")
     assert (tmp_path / "fig.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

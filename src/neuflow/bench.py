@@ -242,6 +242,8 @@ def opencv_flow(name: str) -> FlowFn:
 def _peer_step(name: str, img0: Tensor, img1: Tensor) -> Callable[[], None]:
     if name.startswith("raft"):
         from torchvision.models.optical_flow import raft_large, raft_small  # ImportError: reported by caller
+        if min(img0.shape[-2:]) < 128:  # its correlation pyramid pools the 1/8 grid three times
+            raise InputError(f"RAFT needs images of at least 128x128, got {img0.shape[-2]}x{img0.shape[-1]}")
         raft = (raft_large if name == "raft_large" else raft_small)(weights=None).eval().to(img0.device)
         pad = ((-img0.shape[-1]) % 8, 0, (-img0.shape[-2]) % 8, 0)
         a, b = (F.pad(x / 127.5 - 1.0, pad, mode="replicate") for x in (img0, img1))
@@ -426,12 +428,13 @@ class _MemoryMeter:
 
     def peak_mb(self, job: _Job) -> float:
         """Peak memory increase of one call of ``job`` (MB). The first job of each method, backend and
-        precision is preceded by a 64x64 call whose one-time allocations (thread pools, kernel caches)
-        would otherwise be counted."""
+        precision is preceded by a small call (64x64; 128x128 for RAFT, whose correlation pyramid needs
+        it) whose one-time allocations (thread pools, kernel caches) would otherwise be counted."""
         key = (job.method, job.backend, job.precision)
         if key not in self._primed:
             self._primed.add(key)
-            self.peak_mb(dataclasses.replace(job, height=64, width=64, batch=1))
+            side = 128 if job.method.startswith("raft") else 64
+            self.peak_mb(dataclasses.replace(job, height=side, width=side, batch=1))
         if self._proc is not None:
             return self._send(job)
         _sync(self.device)

@@ -223,7 +223,7 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
                 loss, metrics = flow_loss(preds, flow, valid, weights=weights, max_flow=cfg.loss.max_flow)
                 if matched:
                     match = matching_loss(*matched.pop(), flow, valid, max_flow=cfg.loss.max_flow)
-                    metrics["match_loss"] = float(match)
+                    metrics["match_loss"] = float(match.detach())
                     loss = loss + cfg.loss.match_weight * match
                 optimizer.zero_grad(set_to_none=True)
                 scaler.scale(loss).backward()
