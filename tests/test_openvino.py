@@ -16,7 +16,7 @@ from neuflow.models.neuflow import FrameFeatures
 from neuflow.precision import cpu_has_native_bf16
 
 ov = pytest.importorskip("openvino")
-from neuflow.openvino_model import OpenVinoFlowModel  # noqa: E402
+from neuflow.openvino_model import CACHE_ENV, OpenVinoFlowModel  # noqa: E402
 
 ATOL = 1e-4
 
@@ -71,6 +71,43 @@ def test_compiled_graphs_are_cached_per_size(model):
     with torch.inference_mode():
         ref = model(img2, img3)[-1]
     assert float((got - ref).abs().max()) <= ATOL * max(1.0, float(ref.abs().max()))
+
+
+def test_disk_cache_skips_the_export_later_and_rebuilds_bad_entries(model, tmp_path, monkeypatch):
+    cache = tmp_path / "ov-cache"
+    img0, img1 = _frames(64, 96)
+    with torch.inference_mode():
+        ref = model(img0, img1)[-1]
+    first = OpenVinoFlowModel(model, precision="fp32", threads=1, cache_dir=cache)(img0, img1)[-1]
+    entries = sorted(p.name for p in cache.iterdir() if p.is_file())
+    assert [p.split(".")[-1] for p in entries] == ["bin", "xml"] and entries[0].startswith("pair-")
+    assert not [p for p in cache.iterdir() if p.name.startswith(".tmp")]  # the temporary folder is gone
+
+    def no_export(*args, **kwargs):
+        raise AssertionError("exported again")
+
+    monkeypatch.setattr(OpenVinoFlowModel, "_convert", no_export)
+    monkeypatch.setenv(CACHE_ENV, str(cache))  # the default cache_dir
+    cached = OpenVinoFlowModel(model, precision="fp32", threads=1)
+    assert cached.cache_dir == cache
+    again = cached(img0, img1)[-1]
+    assert float((again - first).abs().max()) <= 1e-5 * max(1.0, float(first.abs().max()))
+    assert float((again - ref).abs().max()) <= ATOL * max(1.0, float(ref.abs().max()))
+
+    other = neuflow.neuflow_test().eval()  # other weights: another entry, so it must export
+    with pytest.raises(AssertionError, match="exported again"):
+        OpenVinoFlowModel(other, precision="fp32", threads=1)(img0, img1)
+
+    xml = cache / entries[1]
+    xml.write_text("<net truncated")
+    monkeypatch.undo()
+    rebuilt = OpenVinoFlowModel(model, precision="fp32", threads=1, cache_dir=cache)(img0, img1)[-1]
+    assert float((rebuilt - ref).abs().max()) <= ATOL * max(1.0, float(ref.abs().max()))
+    assert xml.read_text().startswith("<?xml")  # rewritten
+
+    with pytest.raises(InputError, match="the OpenVINO cache folder .*not-a-folder exists and is not a folder"):
+        (tmp_path / "not-a-folder").write_text("")
+        OpenVinoFlowModel(model, cache_dir=tmp_path / "not-a-folder")
 
 
 @pytest.mark.skipif(not cpu_has_native_bf16(), reason="bf16 is emulated (slow) on CPUs without AMX/AVX512-BF16")

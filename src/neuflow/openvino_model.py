@@ -15,15 +15,24 @@ shapes, as three graphs:
   the refined 1/8 flow ``[B, 2, H'/8, W'/8]``). ``encode`` and ``decode`` serve stream mode.
 
 Each new input size (and batch) is exported and compiled once, on first use (about 2-5 s on 2
-cores), then cached in the object. A compiled graph keeps its intermediate buffers allocated: at
+cores), then cached in the object. With ``cache_dir`` (or the environment variable
+``NEUFLOW_OPENVINO_CACHE``) the converted graphs and OpenVINO's compiled blobs are also kept on
+disk, keyed by the weights, the graph and the package versions, so that later processes skip the
+export (the first call of a size then takes well under a second). A compiled graph keeps its intermediate buffers allocated: at
 540x960 a call needs about 240 MB against 127 MB for the PyTorch fp32 model (benchmarks/README.md).
 OpenVINO is optional: ``pip install 'neuflow[openvino]'``.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
+import json
+import os
+import shutil
+import tempfile
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -32,6 +41,7 @@ import torch.nn as nn
 from torch import Tensor
 
 from ._checks import check_image_pair
+from ._fileio import OutputError
 from .errors import InputError, MissingFileError
 from .models import NeuFlow, Padding
 from .models.neuflow import FrameFeatures
@@ -39,6 +49,8 @@ from .precision import cpu_has_native_bf16
 
 PRECISIONS = ("auto", "fp32", "bf16")
 _HINTS = {"fp32": "f32", "bf16": "bf16"}
+#: Environment variable naming the default ``cache_dir`` of :class:`OpenVinoFlowModel`.
+CACHE_ENV = "NEUFLOW_OPENVINO_CACHE"
 
 
 def _import_openvino() -> Any:
@@ -64,6 +76,30 @@ def _check_options(output: str, padding: str) -> None:
         raise InputError(f"the OpenVINO backend's output must be 'full' or 's8', got {output!r}")
     if padding not in ("sintel", "kitti"):
         raise InputError(f"padding must be 'sintel' or 'kitti', got {padding!r}")
+
+
+def _cache_folder(path: Path) -> Path:
+    """``path``, created if needed; a clear error if it cannot be a folder."""
+    if path.exists() and not path.is_dir():
+        raise InputError(f"the OpenVINO cache folder {path} exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"cannot create the OpenVINO cache folder {path}: {exc.strerror or exc}") from exc
+    return path
+
+
+def _identity(net: NeuFlow, openvino_version: str) -> str:
+    """A hash of everything a cached graph depends on besides its shapes: the weights, the
+    architecture and the versions of neuflow, torch (the exporter) and OpenVINO."""
+    from . import __version__
+
+    digest = hashlib.sha256(json.dumps([__version__, torch.__version__, openvino_version, net.config],
+                                       sort_keys=True).encode())
+    for name, tensor in net.state_dict().items():
+        digest.update(f"{name}:{tensor.dtype}:{list(tensor.shape)}".encode())
+        digest.update(tensor.detach().contiguous().cpu().numpy().tobytes())
+    return digest.hexdigest()
 
 
 class _Encoder(nn.Module):
@@ -111,6 +147,10 @@ class OpenVinoFlowModel:
         precision: ``"auto"`` (bf16 on CPUs with native bfloat16, else fp32), ``"fp32"`` or
             ``"bf16"`` (OpenVINO's inference precision hint).
         threads: CPU threads for inference (default: ``torch.get_num_threads()``).
+        cache_dir: a folder where converted graphs and compiled blobs are kept between processes
+            (default: ``$NEUFLOW_OPENVINO_CACHE`` if set, else no disk cache). Entries are keyed by
+            a hash of the weights, the graph and shapes, and the neuflow/torch/OpenVINO versions;
+            an unreadable entry is rebuilt.
 
     Shape:
         ``model(img0, img1, output="full"|"s8")``: float ``[B, 3, H, W]`` RGB 0..255 ->
@@ -123,7 +163,8 @@ class OpenVinoFlowModel:
 
     is_compiled = True
 
-    def __init__(self, model: NeuFlow, *, precision: str = "auto", threads: int | None = None) -> None:
+    def __init__(self, model: NeuFlow, *, precision: str = "auto", threads: int | None = None,
+                 cache_dir: str | os.PathLike | None = None) -> None:
         ov = _import_openvino()
         if not isinstance(model, NeuFlow):
             raise InputError(f"model must be a neuflow.NeuFlow, got {type(model).__name__}")
@@ -137,6 +178,12 @@ class OpenVinoFlowModel:
         self.config = dict(model.config)
         self._ov, self._core = ov, ov.Core()
         self._compiled: dict[tuple, Any] = {}
+        if cache_dir is None and os.environ.get(CACHE_ENV):
+            cache_dir = os.environ[CACHE_ENV]
+        self.cache_dir = None if cache_dir is None else _cache_folder(Path(cache_dir).expanduser())
+        if self.cache_dir is not None:
+            self._core.set_property({"CACHE_DIR": str(self.cache_dir / "compiled")})
+            self._identity = _identity(self.net, ov.__version__)
 
     def _compile(self, key: tuple, make_module: Callable[[], nn.Module], shapes: list[tuple[int, ...]],
                  names: list[str]) -> Any:
@@ -144,24 +191,61 @@ class OpenVinoFlowModel:
         with zero inputs of ``shapes`` and compiled (nothing is built on later calls)."""
         compiled = self._compiled.get(key)
         if compiled is None:
-            from .export import onnx_export
-
-            module = make_module()
-            example = tuple(torch.zeros(shape) for shape in shapes)
-
-            # eval() matters: the exporter restores the wrapper's training flag on every child
-            # afterwards, and a freshly made wrapper is in train mode (BatchNorm would then update
-            # its running statistics on the next eager call of self.net)
-            module.eval()
-            buffer = io.BytesIO()  # in memory: no temporary file to run out of space or permission for
-            onnx_export(module, example, buffer, input_names=names, output_names=None)
-            buffer.seek(0)
-            ov_model = self._ov.convert_model(buffer)
+            entry = None
+            if self.cache_dir is not None:
+                text = json.dumps([self._identity, list(key), [list(x) for x in shapes]], default=str)
+                entry = self.cache_dir / f"{key[0]}-{hashlib.sha256(text.encode()).hexdigest()[:24]}.xml"
+            ov_model = self._read_cached(entry)
+            if ov_model is None:
+                ov_model = self._convert(make_module(), shapes, names)
+                if entry is not None:
+                    self._write_cached(ov_model, entry)
             compiled = self._core.compile_model(ov_model, "CPU", {
                 "INFERENCE_PRECISION_HINT": _HINTS[self.precision], "INFERENCE_NUM_THREADS": self.threads,
                 "PERFORMANCE_HINT": "LATENCY"})
             self._compiled[key] = compiled
         return compiled
+
+    def _convert(self, module: nn.Module, shapes: list[tuple[int, ...]], names: list[str]) -> Any:
+        """``module`` exported through ONNX with zero inputs of ``shapes``, as an OpenVINO model."""
+        from .export import onnx_export
+
+        example = tuple(torch.zeros(shape) for shape in shapes)
+        # eval() matters: the exporter restores the wrapper's training flag on every child
+        # afterwards, and a freshly made wrapper is in train mode (BatchNorm would then update
+        # its running statistics on the next eager call of self.net)
+        module.eval()
+        buffer = io.BytesIO()  # in memory: no temporary file to run out of space or permission for
+        onnx_export(module, example, buffer, input_names=names, output_names=None)
+        buffer.seek(0)
+        return self._ov.convert_model(buffer)
+
+    def _read_cached(self, entry: Path | None) -> Any:
+        """The cached OpenVINO model at ``entry`` (``.xml`` + ``.bin``), or None if absent or unreadable."""
+        if entry is None or not entry.is_file() or not entry.with_suffix(".bin").is_file():
+            return None
+        try:
+            return self._core.read_model(str(entry))
+        except RuntimeError:  # truncated or corrupt: rebuilt and overwritten
+            return None
+
+    def _write_cached(self, ov_model: Any, entry: Path) -> None:
+        """Save ``ov_model`` at ``entry``: written in a temporary folder, then renamed into place
+        (the ``.bin`` first, so that an ``.xml`` always has its weights)."""
+        try:
+            tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=entry.parent))
+        except OSError as exc:
+            raise OutputError(f"cannot write to the OpenVINO cache folder {entry.parent}: "
+                              f"{exc.strerror or exc}") from exc
+        try:
+            self._ov.save_model(ov_model, str(tmp / entry.name), compress_to_fp16=False)
+            os.replace(tmp / entry.with_suffix(".bin").name, entry.with_suffix(".bin"))
+            os.replace(tmp / entry.name, entry)
+        except OSError as exc:
+            raise OutputError(f"cannot write to the OpenVINO cache folder {entry.parent}: "
+                              f"{exc.strerror or exc}") from exc
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
 
     @staticmethod
     def _run(compiled: Any, inputs: list[Tensor]) -> list[Tensor]:
