@@ -27,7 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     backend.add_argument("--backend", choices=("auto", "torch", "openvino", "onnxruntime"), default="auto",
                          help="auto (default): onnxruntime with --onnx; else openvino on the CPU when installed and "
                               "the input has 50 frames or more, or is a camera (it compiles for a few seconds "
-                              "first); else torch")
+                              "first; set NEUFLOW_OPENVINO_CACHE=DIR to keep compiled graphs between runs); else torch")
     backend.add_argument("--onnx", default=None, help="ONNX file for --backend onnxruntime (neuflow export onnx)")
     backend.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
     backend.add_argument("--precision", choices=("fp32", "bf16", "fp16", "auto"), default="auto",
