@@ -18,8 +18,9 @@ Each new input size (and batch) is exported and compiled once, on first use (abo
 cores), then cached in the object. With ``cache_dir`` (or the environment variable
 ``NEUFLOW_OPENVINO_CACHE``) the converted graphs and OpenVINO's compiled blobs are also kept on
 disk, keyed by the weights, the graph and the package versions, so that later processes skip the
-export (the first call of a size then takes well under a second). A compiled graph keeps its intermediate buffers allocated: at
-540x960 a call needs about 240 MB against 127 MB for the PyTorch fp32 model (benchmarks/README.md).
+export (the first call of a size then takes about a second). A compiled graph keeps its
+intermediate buffers allocated: at 540x960 a call needs about 240 MB against 127 MB for the
+PyTorch fp32 model (benchmarks/README.md).
 OpenVINO is optional: ``pip install 'neuflow[openvino]'``.
 """
 
@@ -29,7 +30,6 @@ import hashlib
 import io
 import json
 import os
-import shutil
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -233,19 +233,13 @@ class OpenVinoFlowModel:
         """Save ``ov_model`` at ``entry``: written in a temporary folder, then renamed into place
         (the ``.bin`` first, so that an ``.xml`` always has its weights)."""
         try:
-            tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=entry.parent))
+            with tempfile.TemporaryDirectory(prefix=".tmp-", dir=entry.parent) as tmp:
+                self._ov.save_model(ov_model, str(Path(tmp) / entry.name), compress_to_fp16=False)
+                os.replace(Path(tmp) / entry.with_suffix(".bin").name, entry.with_suffix(".bin"))
+                os.replace(Path(tmp) / entry.name, entry)
         except OSError as exc:
             raise OutputError(f"cannot write to the OpenVINO cache folder {entry.parent}: "
                               f"{exc.strerror or exc}") from exc
-        try:
-            self._ov.save_model(ov_model, str(tmp / entry.name), compress_to_fp16=False)
-            os.replace(tmp / entry.with_suffix(".bin").name, entry.with_suffix(".bin"))
-            os.replace(tmp / entry.name, entry)
-        except OSError as exc:
-            raise OutputError(f"cannot write to the OpenVINO cache folder {entry.parent}: "
-                              f"{exc.strerror or exc}") from exc
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
 
     @staticmethod
     def _run(compiled: Any, inputs: list[Tensor]) -> list[Tensor]:
