@@ -11,10 +11,10 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from neuflow.data import synthetic_images
+from neuflow.data.synthetic import images as synthetic_images
 from neuflow.data.synthetic import (MotionConfig, PhotometricConfig, SyntheticConfig, SyntheticFlowDataset,
                                     generate_pair)
-from neuflow.data.synthetic_textures import TEXTURES, procedural_texture
+from neuflow.data.synthetic.textures import TEXTURES, procedural_texture
 from neuflow.errors import InputError, MissingFileError
 
 SIZE = (64, 96)
@@ -296,7 +296,7 @@ def test_invalid_values_raise_input_error(make, match):
 
 def test_composite_of_a_one_pixel_region():
     """A layer whose box is 1x1 pixel (regression: OpenCV's scalar compare failed there)."""
-    from neuflow.data.synthetic_render import _composite
+    from neuflow.data.synthetic.render import _composite
 
     region = np.zeros((1, 1, 4), np.uint8)
     layer = np.full((1, 1, 4), 200, np.uint8)

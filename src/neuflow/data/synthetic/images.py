@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..errors import FileFormatError, MissingFileError
+from ...errors import FileFormatError, MissingFileError
 
 #: Image suffixes read from a user texture folder.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".bmp", ".webp", ".tif", ".tiff")

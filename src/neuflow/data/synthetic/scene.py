@@ -1,7 +1,7 @@
 """Procedural training pairs with exact optical flow: layered scenes in the style of FlyingChairs/AutoFlow.
 
 A scene is a background layer plus several foreground layers (polygons, ellipses, smooth blobs,
-bars) in painter's order, each with its own texture (see :mod:`.synthetic_textures`) and its own
+bars) in painter's order, each with its own texture (see :mod:`.textures`) and its own
 random parametric motion ``M_L`` (affine, sometimes perspective; see :class:`MotionConfig`).
 Layer ``L`` is a texture patch placed in frame 0 by a pose ``P_L`` (patch -> frame 0, at a
 random sub-pixel position) and in frame 1 by ``M_L @ P_L``; both frames are rendered by warping
@@ -32,13 +32,13 @@ import torch
 from torch import Tensor
 from torch.utils.data import Dataset
 
-from ..errors import InputError
-from .synthetic_config import (DEFAULT_BACKGROUND_MOTION, DEFAULT_DISPLACEMENT_BINS, SHAPES, MotionConfig,
+from ...errors import InputError
+from .config import (DEFAULT_BACKGROUND_MOTION, DEFAULT_DISPLACEMENT_BINS, SHAPES, MotionConfig,
                                PhotometricConfig, SyntheticConfig)
-from .synthetic_layers import photometric, sample_magnitudes, sample_motion, shape_mask, stereo_motions, translation
-from .synthetic_render import Layer, occlusion_mask, render
-from .synthetic_images import image_sources, image_texture
-from .synthetic_textures import TEXTURES, procedural_texture
+from .layers import photometric, sample_magnitudes, sample_motion, shape_mask, stereo_motions, translation
+from .render import Layer, occlusion_mask, render
+from .images import image_sources, image_texture
+from .textures import TEXTURES, procedural_texture
 
 __all__ = ["DEFAULT_BACKGROUND_MOTION", "DEFAULT_DISPLACEMENT_BINS", "MotionConfig", "PhotometricConfig",
            "SyntheticConfig", "SyntheticFlowDataset", "generate_pair", "SPLITS"]

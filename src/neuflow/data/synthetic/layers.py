@@ -9,8 +9,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .synthetic_config import SHAPES, MotionConfig, PhotometricConfig
-from .synthetic_textures import NOISE_BANK_STD, gaussian_noise_u8, pyramid_noise
+from .config import SHAPES, MotionConfig, PhotometricConfig
+from .textures import NOISE_BANK_STD, gaussian_noise_u8, pyramid_noise
 
 
 def translation(tx: float, ty: float) -> np.ndarray:

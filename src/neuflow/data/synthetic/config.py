@@ -9,8 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
-from ..errors import InputError
-from .synthetic_textures import TEXTURES
+from ...errors import InputError
+from .textures import TEXTURES
 
 #: Shape names, in the order of ``SyntheticConfig.shape_weights``.
 SHAPES = ("polygon", "ellipse", "blob", "bar")
@@ -181,7 +181,7 @@ class SyntheticConfig:
             (noise, stripes, checkers, gradient, clutter).
         image_folder: optional folder of natural images used as textures.
         builtin_images: also use the sample photographs and textures bundled with scikit-image
-            (``neuflow.data.synthetic_images.SKIMAGE_IMAGES``; needs ``pip install 'neuflow[eval]'``).
+            (``neuflow.data.synthetic.images.SKIMAGE_IMAGES``; needs ``pip install 'neuflow[eval]'``).
         image_share: probability that a layer is textured from a natural image (when
             ``image_folder`` or ``builtin_images`` gives some).
         shared_texture_share: probability that a foreground layer reuses a crop of an earlier

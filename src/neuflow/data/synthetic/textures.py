@@ -5,7 +5,7 @@ The recipes mix a scalar field (multi-octave pyramid noise, domain-warped stripe
 gradients) through a random colour ramp, then add colour variation, soft shading, fine grain
 and sharp clutter (shapes with hard edges; "dead leaves" for the clutter recipe), so that a texture has detail at
 several scales, smooth parts and edges, as real images do. Natural images are mixed in by
-:mod:`.synthetic_images`.
+:mod:`.images`.
 
 Full-resolution white noise comes from a fixed bank (:func:`_noise_bank`) sampled at random
 offsets: this keeps the generator fast on small CPUs and still deterministic, because the bank

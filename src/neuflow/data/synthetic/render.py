@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .synthetic_layers import translation
+from .layers import translation
 
 _LEVELS = np.arange(256, dtype=np.float64)
 
