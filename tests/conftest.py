@@ -7,6 +7,7 @@ import neuflow
 def _threads():
     torch.set_num_threads(1)  # tests use tiny inputs: one thread has the least overhead
     torch.manual_seed(0)
+    neuflow.clear_backend_cache()  # each test starts with no cached models (neuflow.backends.cache)
 
 
 @pytest.fixture(scope="module")

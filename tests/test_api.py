@@ -61,7 +61,7 @@ def test_train_mode_model_is_run_in_eval_and_restored(frames):
     (dict(scale=2.0), (128, 192), (0.5, 1.0)),
 ], ids=["scale", "max_side", "max_side-no-enlarge", "upscale"])
 def test_resizing_runs_smaller_and_rescales_the_flow(frames, kw, net_size, expected):
-    m = ConstantFlow()
+    m = ConstantFlow().eval()  # in eval mode: a train-mode model would be run as a copy (its .sizes untouched)
     flow = estimate_flow(frames[0], frames[1], model=m, precision="fp32", **kw)
     assert m.sizes == [net_size]
     assert flow.shape == (64, 96, 2)
@@ -70,8 +70,18 @@ def test_resizing_runs_smaller_and_rescales_the_flow(frames, kw, net_size, expec
 
 
 def test_resized_real_model_returns_input_resolution(model, frames):
+    """max_side=48 runs the network at 32x48 (images area-filtered by antialiased bilinear resizing) and
+    brings its flow back to 64x96 by bilinear interpolation, vectors times 2: the same numbers, within 1e-4 px."""
     flow = estimate_flow(frames[0], frames[1], model=model, precision="fp32", max_side=48)
     assert flow.shape == (64, 96, 2)
+    x0, x1 = (torch.from_numpy(f).permute(2, 0, 1)[None].float() for f in frames[:2])
+    small = [torch.nn.functional.interpolate(x, size=(32, 48), mode="bilinear", align_corners=False, antialias=True)
+             for x in (x0, x1)]
+    with torch.inference_mode():
+        net = model(*small)[-1]  # [1, 2, 32, 48] in pixels of the 32x48 images
+    want = 2.0 * torch.nn.functional.interpolate(net, size=(64, 96), mode="bilinear", align_corners=False)
+    assert float(want.abs().max()) > 0.1  # a real flow, not zeros
+    np.testing.assert_allclose(flow, want[0].permute(1, 2, 0).numpy(), atol=1e-4)
 
 
 def test_s8_output_is_the_bilinear_one_eighth_flow(model, frames):
@@ -120,8 +130,13 @@ def test_stream_encodes_each_frame_once(model, frames):
 
 
 def test_bf16_runs(model, frames):
+    """bf16 agrees with fp32: measured mean EPE 0.044 px (max 0.077 px) on a mean flow of 1.6 px; bound 3x that."""
     flow = estimate_flow(frames[0], frames[1], model=model, precision="bf16")
     assert flow.dtype == np.float32 and flow.shape == (64, 96, 2) and np.isfinite(flow).all()
+    ref = estimate_flow(frames[0], frames[1], model=model, precision="fp32")
+    epe = np.linalg.norm(flow - ref, axis=-1)
+    assert epe.mean() < 0.15 and epe.max() < 0.3, (epe.mean(), epe.max())
+    assert np.linalg.norm(ref, axis=-1).mean() > 1.0  # a bound well below the flow itself
 
 
 @pytest.mark.parametrize("img0, img1, kw, match", [

@@ -118,7 +118,7 @@ def test_bench_frames_are_a_shift():
 
 @pytest.mark.parametrize("kwargs, match", [
     (dict(modes=("video",)), r"unknown mode 'video'; expected one of pair, stream"),
-    (dict(precisions=("int8",)), r"unknown precision 'int8'"),
+    (dict(precisions=("int4",)), r"unknown precision 'int4'"),
     (dict(peers=("pwcnet",)), r"unknown peer 'pwcnet'"),
     (dict(backends=("tensorrt",)), r"unknown backend 'tensorrt'"),
     (dict(sizes=((16, 64),)), r"at least 32x32 \(H x W\), got 16x64"),
@@ -216,5 +216,5 @@ def test_prepared_backend_and_failure_notes():
     bf16, fp16 = report.records
     assert bf16.backend == "prepared" and bf16.median_s is not None and bf16.note == ""
     assert fp16.median_s is None and fp16.note.startswith("failed: ") and "fp16" in fp16.note
-    model, amp = bench.backend_model(neuflow.neuflow_test(), "prepared", "bf16")
-    assert amp == "fp32" and next(model.parameters()).dtype == torch.bfloat16
+    backend = bench.bench_backend(neuflow.neuflow_test(), "prepared", "bf16")
+    assert backend.cast == "weights" and next(backend.network.parameters()).dtype == torch.bfloat16

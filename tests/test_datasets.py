@@ -3,34 +3,17 @@
 from __future__ import annotations
 
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from helpers import (SIZE, flow_file, frame, make_chairs, make_dataset_trees, make_hd1k, make_kitti, make_sintel,
+                     make_things)
 from neuflow.data import datasets as ds
 from neuflow.data import stages
 from neuflow.errors import FileFormatError, InputError, MissingFileError
 from neuflow.io import write_flow, write_image
-
-SIZE = (40, 48)  # H, W of every fake frame
-
-
-def frame(path: Path, value: int) -> None:
-    """A frame whose red channel holds ``value`` (to check pairing)."""
-    img = np.zeros((*SIZE, 3), np.uint8)
-    img[..., 0], img[..., 1] = value, 7
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_image(path, img)
-
-
-def flow_file(path: Path, value: float, valid: np.ndarray | None = None) -> None:
-    """A flow whose u component is ``value`` everywhere (to check pairing)."""
-    flow = np.zeros((*SIZE, 2), np.float32)
-    flow[..., 0], flow[..., 1] = value, 0.5
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_flow(path, flow, valid)
 
 
 def red(img: torch.Tensor) -> int:
@@ -39,67 +22,6 @@ def red(img: torch.Tensor) -> int:
 
 def u(flow: torch.Tensor) -> float:
     return float(flow[0, 0, 0])
-
-
-# ----------------------------------------------------------------------------- fake trees
-def make_chairs(root: Path, codes=(1, 2, 1, 1, 2)) -> Path:
-    for i in range(1, len(codes) + 1):
-        frame(root / "data" / f"{i:05d}_img1.ppm", 10 * i)
-        frame(root / "data" / f"{i:05d}_img2.ppm", 10 * i + 1)
-        flow_file(root / "data" / f"{i:05d}_flow.flo", i)
-    (root / "FlyingChairs_train_val.txt").write_text("\n".join(map(str, codes)) + "\n")
-    return root
-
-
-def make_things(root: Path, occ_share: dict[int, float] | None = None) -> Path:
-    for part in ("TRAIN", "TEST"):
-        for s, scene in enumerate(("A/0000", "B/0001")):
-            for t in range(6, 10):
-                value = 100 * s + t + (50 if part == "TEST" else 0)
-                for pass_name in ("clean", "final"):
-                    frame(root / f"frames_{pass_name}pass" / part / scene / "left" / f"{t:04d}.png", value)
-                for direction, tag, sign in (("into_future", "Future", 1), ("into_past", "Past", -1)):
-                    fdir = root / "optical_flow" / part / scene / direction / "left"
-                    f = fdir / f"OpticalFlowInto{tag}_{t:04d}_L.pfm"
-                    flow_file(f, sign * value)
-                    if occ_share is not None:
-                        occ = np.zeros(SIZE, np.uint8)
-                        occ.reshape(-1)[: int(occ_share.get(value, 1.0) * occ.size)] = 255
-                        write_image(f.with_suffix(".png"), occ)
-    return root
-
-
-def make_sintel(root: Path) -> Path:
-    for split in ("training", "test"):
-        for s, (scene, n) in enumerate((("alley_1", 4), ("bamboo_2", 3))):
-            for t in range(1, n + 1):
-                for pass_name in ("clean", "final"):
-                    frame(root / split / pass_name / scene / f"frame_{t:04d}.png", 20 * s + t)
-                if split == "training" and t < n:
-                    flow_file(root / split / "flow" / scene / f"frame_{t:04d}.flo", 20 * s + t)
-    return root
-
-
-def make_kitti(root: Path, n=3) -> Path:
-    for split in ("training", "testing"):
-        for i in range(n):
-            frame(root / split / "image_2" / f"{i:06d}_10.png", 10 * i)
-            frame(root / split / "image_2" / f"{i:06d}_11.png", 10 * i + 1)
-            if split == "training":
-                valid = np.zeros(SIZE, bool)
-                valid[: i + 1] = True  # i + 1 valid rows
-                flow_file(root / split / "flow_occ" / f"{i:06d}_10.png", i, valid)
-                flow_file(root / split / "flow_noc" / f"{i:06d}_10.png", -i, valid)
-    return root
-
-
-def make_hd1k(root: Path) -> Path:
-    for seq in (0, 1):
-        for t in range(4):
-            frame(root / "hd1k_input" / "image_2" / f"{seq:06d}_{t:04d}.png", 10 * seq + t)
-            flow_file(root / "hd1k_flow_gt" / "flow_occ" / f"{seq:06d}_{t:04d}.png", 10 * seq + t,
-                      np.ones(SIZE, bool))
-    return root
 
 
 # ----------------------------------------------------------------------------- loaders
@@ -303,16 +225,6 @@ def test_mixing_with_multipliers(tmp_path):
     assert len(ds.FlowDatasetMix([synthetic, kitti])) == 5
     batch = next(iter(torch.utils.data.DataLoader(mix + synthetic, batch_size=4, shuffle=True)))
     assert batch[0].shape == (4, 3, *SIZE) and batch[3].shape == (4, *SIZE)
-
-
-def make_dataset_trees(root: Path) -> Path:
-    """Small fake trees of all five official datasets under ``root``, in their default folder names."""
-    make_chairs(root / "FlyingChairs_release")
-    make_things(root / "FlyingThings3D")
-    make_sintel(root / "Sintel")
-    make_kitti(root / "KITTI")
-    make_hd1k(root / "HD1K")
-    return root
 
 
 def test_stage_mixtures(tmp_path):

@@ -153,7 +153,7 @@ def test_evaluate_synthetic_split(tiny_model):
 @pytest.mark.parametrize("kwargs, match", [
     (dict(resolution="s4"), r"resolution must be 'full' or 's8', got 's4'"),
     (dict(padding="middle"), r"padding must be 'sintel' or 'kitti', got 'middle'"),
-    (dict(precision="int8"), r"precision must be 'fp32', 'bf16' or 'fp16', got 'int8'"),
+    (dict(precision="int8"), r"precision must be one of fp32, bf16, fp16, got 'int8'"),
 ])
 def test_exception_arguments(tiny_model, kwargs, match):
     with pytest.raises(InputError, match=match):

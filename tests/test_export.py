@@ -15,7 +15,7 @@ from neuflow.checkpoint import save_weights  # noqa: E402
 from neuflow.cli import main  # noqa: E402
 from neuflow.errors import FileFormatError, InputError, MissingFileError  # noqa: E402
 from neuflow.export import TOLERANCE_PX, OnnxFlowModel, export_onnx  # noqa: E402
-from neuflow.infer import demo_pair  # noqa: E402
+from neuflow.data.motorcycle import demo_pair  # noqa: E402
 from neuflow.io import read_flow, write_image  # noqa: E402
 
 
@@ -42,7 +42,9 @@ def test_static_export_checks_and_matches_pytorch(static_onnx, model, pair):
     onnx.checker.check_model(proto)
     assert [i.name for i in proto.graph.input] == ["img0", "img1"]
     assert [o.name for o in proto.graph.output] == ["flow"]
-    assert proto.opset_import[0].version >= 17
+    assert proto.opset_import[0].version >= 18
+    assert report.exporter == "dynamo"  # torch.onnx.export(..., dynamo=True), not the TorchScript fallback
+    assert {p.key: p.value for p in proto.metadata_props}["neuflow_exporter"] == "dynamo"
     onnx_model = OnnxFlowModel(path)
     assert onnx_model.input_size == (48, 64)
     got = estimate_flow(*pair, model=onnx_model)
@@ -62,9 +64,15 @@ def test_dynamic_export_runs_at_any_size(model, tmp_path):
     path = tmp_path / "dynamic.onnx"
     report = export_onnx(model, path, height=40, width=56, dynamic=True)  # traced at 48x64
     assert report.sizes == ((40, 56), (48, 64), (64, 96))
-    assert report.max_abs_diff <= TOLERANCE_PX
+    assert report.max_abs_diff <= TOLERANCE_PX and report.exporter == "dynamo"
     onnx_model = OnnxFlowModel(path)
     assert onnx_model.input_size is None
+    # the bare session, a batch of 3 at a size that is not a multiple of 16: padded inside the graph
+    x0, x1 = torch.rand(3, 3, 50, 70) * 255, torch.rand(3, 3, 50, 70) * 255
+    out = onnx_model.session.run(["flow"], {"img0": x0.numpy(), "img1": x1.numpy()})[0]
+    with torch.inference_mode():
+        ref = model(x0, x1)[-1].numpy()
+    assert out.shape == (3, 2, 50, 70) and np.abs(out - ref).max() <= TOLERANCE_PX
     rng = np.random.default_rng(3)
     img0 = rng.integers(0, 255, (50, 70, 3), dtype=np.uint8)  # not a multiple of 16: padded on the host
     img1 = np.roll(img0, 2, axis=1)
@@ -120,3 +128,29 @@ def test_cli_export_then_infer_with_onnxruntime(model, pair, tmp_path, capsys):
     assert code == 2
     assert "exported for 48x64" in capsys.readouterr().err
     assert not any((tmp_path / "ort2").iterdir())
+
+
+def test_torchscript_is_only_a_fallback_and_says_so(model, tmp_path, monkeypatch):
+    import neuflow.export as export
+
+    monkeypatch.setattr(export, "has_onnxscript", lambda: False)
+    with pytest.raises(ImportError, match="onnxscript is not installed"):
+        export_onnx(model, tmp_path / "d.onnx", height=48, width=64, exporter="dynamo")
+    with pytest.warns(UserWarning, match="deprecated TorchScript ONNX exporter: onnxscript is not installed"):
+        with pytest.warns(DeprecationWarning, match="TorchScript"):  # torch's own warning is no longer silenced
+            report = export_onnx(model, tmp_path / "t.onnx", height=48, width=64)
+    assert report.exporter == "torchscript" and report.max_abs_diff <= TOLERANCE_PX
+    assert not (tmp_path / "d.onnx").exists()
+
+
+def test_model_compiles_with_fullgraph(model):
+    """The finiteness check reads values, which would break the graph; it is skipped while compiling.
+
+    The "eager" backend: dynamo captures the whole graph (fullgraph=True fails on any graph break)
+    without inductor's code generation, which takes over a minute on two CPU cores."""
+    compiled = torch.compile(model, fullgraph=True, dynamic=False, backend="eager")
+    x0, x1 = torch.rand(1, 3, 32, 32) * 255, torch.rand(1, 3, 32, 32) * 255
+    with torch.inference_mode():
+        np.testing.assert_allclose(compiled(x0, x1)[-1].numpy(), model(x0, x1)[-1].numpy(), atol=1e-4)
+    with pytest.raises(InputError, match="img0 contains NaN"):  # eager calls still check
+        model(torch.full((1, 3, 32, 32), float("nan")), x1)

@@ -35,6 +35,14 @@ def files(folder):
     return sorted(p.name for p in folder.iterdir()) if folder.exists() else []
 
 
+def one_error(capsys, expect):
+    """stderr is one line ``neuflow infer: error: ...`` (warnings aside) containing ``expect``."""
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip() and ": warning: " not in line]
+    assert len(lines) == 1 and lines[0].startswith("neuflow infer: error: "), lines
+    assert expect in lines[0], lines[0]
+    return lines[0]
+
+
 def test_two_images_every_per_pair_format(weights, model, frames, tmp_path):
     write_image(tmp_path / "a.png", frames[0])
     write_image(tmp_path / "b.png", frames[1])
@@ -90,8 +98,8 @@ def test_video_to_mp4_and_npy(weights, model, frames, tmp_path):
     writer.release()
     out = tmp_path / "out"
     assert infer(weights, video, "-o", out, "-f", "npy", "mp4", "--max-radius", "4") == 0
-    assert files(out) == ["clip_000000.npy", "clip_000001.npy", "clip_000002.npy", "flow.mp4"]
-    cap = cv2.VideoCapture(str(out / "flow.mp4"))
+    assert files(out) == ["clip_000000.npy", "clip_000001.npy", "clip_000002.npy", "clip_flow.mp4"]
+    cap = cv2.VideoCapture(str(out / "clip_flow.mp4"))
     decoded = []
     while True:
         ok, frame = cap.read()
@@ -119,8 +127,7 @@ def no_outputs(folder):
 def test_missing_file_is_named(weights, frames, tmp_path, capsys):
     write_image(tmp_path / "a.png", frames[0])
     assert infer(weights, tmp_path / "a.png", tmp_path / "nope.png", "-o", tmp_path / "out") == 2
-    err = capsys.readouterr().err
-    assert "input image not found" in err and "nope.png" in err and len(err.strip().splitlines()) == 1
+    assert "nope.png" in one_error(capsys, "input image not found:")
     assert no_outputs(tmp_path / "out")
 
 
@@ -128,7 +135,7 @@ def test_non_image_file_is_named(weights, frames, tmp_path, capsys):
     write_image(tmp_path / "a.png", frames[0])
     (tmp_path / "b.png").write_text("this is not a PNG")
     assert infer(weights, tmp_path / "a.png", tmp_path / "b.png", "-o", tmp_path / "out", "-f", "flo", "color") == 2
-    assert "b.png" in capsys.readouterr().err
+    one_error(capsys, "b.png: cannot decode as an image")
     assert no_outputs(tmp_path / "out")
 
 
@@ -136,11 +143,12 @@ def test_mismatched_sizes(weights, frames, tmp_path, capsys):
     write_image(tmp_path / "a.png", frames[0])
     write_image(tmp_path / "b.png", cv2.resize(frames[1], (W + 16, H)))
     assert infer(weights, tmp_path / "a.png", tmp_path / "b.png", "-o", tmp_path / "out") == 2
-    err = capsys.readouterr().err
-    assert "b.png is 48x80 but the first frame is 48x64" in err and "--resize-frames" in err
+    one_error(capsys, "b.png is 48x80 but the first frame is 48x64 (H x W); frames must have one size "
+                      "(pass --resize-frames")
     assert no_outputs(tmp_path / "out")
     assert infer(weights, tmp_path / "a.png", tmp_path / "b.png", "-o", tmp_path / "out", "--resize-frames") == 0
     assert files(tmp_path / "out") == ["a.flo"]
+    assert read_flow(tmp_path / "out" / "a.flo")[0].shape == (H, W, 2)  # at the first frame's size
 
 
 def test_unwritable_output_folder(weights, frames, tmp_path, capsys):
@@ -149,14 +157,14 @@ def test_unwritable_output_folder(weights, frames, tmp_path, capsys):
     blocker = tmp_path / "file.txt"
     blocker.write_text("a file where a folder should be")
     assert infer(weights, tmp_path / "a.png", tmp_path / "b.png", "-o", blocker / "out") == 2
-    assert "cannot write to output folder" in capsys.readouterr().err
+    one_error(capsys, "cannot write to output folder")
+    assert files(tmp_path) == ["a.png", "b.png", "file.txt"]
 
 
 def test_video_that_cannot_be_opened(weights, tmp_path, capsys):
     (tmp_path / "broken.mp4").write_text("not a video")
     assert infer(weights, tmp_path / "broken.mp4", "-o", tmp_path / "out") == 2
-    err = capsys.readouterr().err
-    assert "cannot open video" in err and "broken.mp4" in err
+    assert "broken.mp4" in one_error(capsys, "cannot open video")
     assert no_outputs(tmp_path / "out")
 
 
@@ -166,9 +174,10 @@ def test_bad_frame_in_a_folder_stops_or_is_skipped(weights, frames, tmp_path, ca
         write_image(folder / f"{i}.png", frame)
     (folder / "2.png").write_bytes(b"broken")
     assert infer(weights, folder, "-o", tmp_path / "stop", "-f", "npy") == 2
-    err = capsys.readouterr().err
-    assert "2.png" in err and "--on-bad-frame skip" in err
+    one_error(capsys, "2.png: cannot decode as an image (6 bytes): corrupt, truncated or not an image format OpenCV "
+                      "reads (pass --on-bad-frame skip to skip unreadable frames)")
     assert files(tmp_path / "stop") == ["0.npy"]  # complete pairs before the bad frame; no temporary files
+    assert read_flow(tmp_path / "stop" / "0.npy")[0].shape == (H, W, 2)
     assert infer(weights, folder, "-o", tmp_path / "skip", "-f", "npy", "--on-bad-frame", "skip") == 0
     captured = capsys.readouterr()
     assert "1 unreadable frame(s) skipped" in captured.out
@@ -230,7 +239,8 @@ def test_broken_video_frame_stops_or_is_skipped(weights, frames, tmp_path, capsy
     data[starts[2]:starts[2] + 400] = bytes(400)  # wipe frame 2
     video.write_bytes(bytes(data))
     assert infer(weights, video, "-o", tmp_path / "stop", "-f", "npy") == 2
-    assert "frame 2 cannot be decoded" in capsys.readouterr().err
+    one_error(capsys, "frame 2 cannot be decoded (pass --on-bad-frame skip to skip unreadable frames)")
+    assert files(tmp_path / "stop") == ["clip_000000.npy"]  # the pair before the broken frame, complete
     assert infer(weights, video, "-o", tmp_path / "skip", "-f", "npy", "--on-bad-frame", "skip") == 0
     captured = capsys.readouterr()
     assert "2 flow(s) written" in captured.out and "1 unreadable frame(s) skipped" in captured.out

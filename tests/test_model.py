@@ -182,11 +182,18 @@ def test_bf16_autocast_runs_and_stays_close():
 
 
 def test_bf16_weights_run():
-    model = neuflow.neuflow_test().eval().to(torch.bfloat16)
+    """bf16 weights agree with fp32: measured mean EPE 0.015 px (max 0.038 px) on a mean flow of 2.1 px;
+    bound about 3x that."""
+    model = neuflow.neuflow_test().eval()
     img = torch.rand(1, 3, 64, 64) * 255
+    img1 = img.roll(3, dims=-1)
     with torch.no_grad():
-        flow = model(img, img)[-1]
+        ref = model(img, img1)[-1]
+        flow = model.to(torch.bfloat16)(img, img1)[-1]
     assert flow.shape == (1, 2, 64, 64) and torch.isfinite(flow).all()
+    epe = (flow.float() - ref).norm(dim=1)
+    assert float(epe.mean()) < 0.05 and float(epe.max()) < 0.15, (float(epe.mean()), float(epe.max()))
+    assert float(ref.norm(dim=1).mean()) > 1.0
 
 
 def test_stream_pieces_equal_forward():
@@ -291,9 +298,9 @@ def test_inf_in_second_image_is_named():
 def test_bad_output_option():
     model = neuflow.neuflow_test().eval()
     img = torch.zeros(1, 3, 64, 64)
-    with pytest.raises(neuflow.InputError, match="output must be 'full', 's8', 'both' or 'all'"):
+    with pytest.raises(neuflow.InputError, match="output must be one of full, s8, both, all, got 'half'"):
         model(img, img, output="half")
-    with pytest.raises(ValueError, match="padding mode must be 'sintel' or 'kitti'"):
+    with pytest.raises(neuflow.InputError, match="padding mode must be 'sintel' or 'kitti'"):  # a ValueError too
         model(img, img, padding="middle")
 
 

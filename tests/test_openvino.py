@@ -10,13 +10,15 @@ import torch
 
 import neuflow
 from neuflow import bench
-from neuflow.errors import InputError, MissingFileError
-from neuflow.infer import AUTO_OPENVINO_MIN_FRAMES, InferConfig, _open_source, _resolve_infer_backend, demo_pair
+from neuflow.data.motorcycle import demo_pair
+from neuflow.errors import InputError, MissingDependencyError
+from neuflow.infer import AUTO_OPENVINO_MIN_FRAMES, InferConfig, choose_backend
 from neuflow.models.neuflow import FrameFeatures
 from neuflow.precision import cpu_has_native_bf16
+from neuflow.sources import open_source
 
 ov = pytest.importorskip("openvino")
-from neuflow.openvino_model import CACHE_ENV, OpenVinoFlowModel  # noqa: E402
+from neuflow.backends.openvino import CACHE_ENV, OpenVinoFlowModel  # noqa: E402
 
 ATOL = 1e-4
 
@@ -27,9 +29,30 @@ def _frames(h: int, w: int, b: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
     return img0, torch.roll(img0, shifts=(1, 2), dims=(2, 3))
 
 
+@pytest.fixture(scope="module", autouse=True)
+def ov_cache(tmp_path_factory):
+    """One OpenVINO disk cache for the module (``$NEUFLOW_OPENVINO_CACHE``): each graph of the tiny model
+    (per size, output and padding) is exported once, and every later OpenVinoFlowModel, including those
+    estimate_flow, FlowStream, bench and the CLIs make, loads it in well under a second instead of ~6 s."""
+    cache = tmp_path_factory.mktemp("ov-cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(CACHE_ENV, str(cache))
+        yield cache
+
+
 @pytest.fixture(scope="module")
 def fp32(model):
     return OpenVinoFlowModel(model, precision="fp32", threads=1)
+
+
+@pytest.fixture(scope="module")
+def tiny_weights(model, tmp_path_factory):
+    """The tiny model's weights file, for the CLIs (so that they share the cached graphs)."""
+    from neuflow.checkpoint import save_weights
+
+    path = tmp_path_factory.mktemp("weights") / "tiny.pt"
+    save_weights(path, model)
+    return str(path)
 
 
 @pytest.mark.parametrize("size", [(64, 96), (72, 100)], ids=["multiple-of-16", "padded"])
@@ -56,16 +79,19 @@ def test_fp32_encode_decode_equal_pytorch(model, fp32):
         fp32.decode(f1, f0, output="full")
 
 
-def test_compiled_graphs_are_cached_per_size(model):
+def test_compiled_graphs_are_cached_per_size(model, monkeypatch):
+    exports = []
+    convert = OpenVinoFlowModel._convert
+    monkeypatch.setattr(OpenVinoFlowModel, "_convert", lambda self, *a: exports.append(a) or convert(self, *a))
     fast = OpenVinoFlowModel(model, precision="fp32", threads=1)
-    img0, img1 = _frames(64, 96)
+    img0, img1 = _frames(48, 64)  # a size no other test uses: exported here, not read from the cache
     fast(img0, img1)
     fast(img1, img0)
-    assert len(fast._compiled) == 1
+    assert len(fast._compiled) == 1 and len(exports) == 1
     assert not fast.net.training  # the exporter must not leave the network in train mode
     with torch.inference_mode():
         fast.net(img0, img1)  # in train mode this would update BatchNorm's running statistics
-    img2, img3 = _frames(48, 64)
+    img2, img3 = _frames(64, 96)
     got = fast(img2, img3)[-1]
     assert len(fast._compiled) == 2
     with torch.inference_mode():
@@ -144,13 +170,13 @@ def test_estimate_flow_and_stream_with_openvino(model):
 
 def test_openvino_errors(model, monkeypatch):
     with pytest.raises(InputError, match=r"the OpenVINO backend's precision must be one of auto, fp32, bf16, "
-                                         r"got 'fp16'"):
+                                         r"int8, got 'fp16'"):
         OpenVinoFlowModel(model, precision="fp16")
     with pytest.raises(InputError, match="model must be a neuflow.NeuFlow, got str"):
         OpenVinoFlowModel("weights.pt")
     with pytest.raises(InputError, match="output must be 'full' or 's8', got 'all'"):
         OpenVinoFlowModel(model, precision="fp32")(*_frames(64, 96), output="all")
-    with pytest.raises(InputError, match="backend must be one of torch, openvino, auto, got 'tensorrt'"):
+    with pytest.raises(InputError, match="backend must be one of auto, torch, openvino, onnxruntime, got 'tensorrt'"):
         neuflow.estimate_flow(np.zeros((64, 64, 3), np.uint8), np.zeros((64, 64, 3), np.uint8), model=model,
                               backend="tensorrt")
     real_import = builtins.__import__
@@ -161,7 +187,7 @@ def test_openvino_errors(model, monkeypatch):
         return real_import(name, *args, **kwargs)
 
     monkeypatch.setattr(builtins, "__import__", no_openvino)
-    with pytest.raises(MissingFileError, match=r"needs the openvino package; install it with: "
+    with pytest.raises(MissingDependencyError, match=r"needs the openvino package; install it with: "
                                                r"pip install 'neuflow\[openvino\]'"):
         OpenVinoFlowModel(model)
 
@@ -174,18 +200,18 @@ def test_infer_auto_backend_picks_openvino_for_long_inputs_only(tmp_path):
     pair = InferConfig(inputs=(str(tmp_path / "f0.png"), str(tmp_path / "f1.png")), output_dir=tmp_path / "o")
     folder = InferConfig(inputs=(str(tmp_path),), output_dir=tmp_path / "o", device="cpu")
     short = InferConfig(inputs=(str(tmp_path / "f1*.png"),), output_dir=tmp_path / "o")  # f1, f10..f19
-    assert _resolve_infer_backend(pair, _open_source(pair.inputs)) == "torch"
-    assert _resolve_infer_backend(short, _open_source(short.inputs)) == "torch"
-    assert _resolve_infer_backend(folder, _open_source(folder.inputs)) == "openvino"
+    assert choose_backend(pair, open_source(pair.inputs)) == "torch"
+    assert choose_backend(short, open_source(short.inputs)) == "torch"
+    assert choose_backend(folder, open_source(folder.inputs)) == "openvino"
     forced = InferConfig(inputs=folder.inputs, output_dir=tmp_path / "o", backend="torch")
-    assert _resolve_infer_backend(forced, _open_source(forced.inputs)) == "torch"
+    assert choose_backend(forced, open_source(forced.inputs)) == "torch"
     with pytest.raises(InputError, match="--backend onnxruntime and --onnx FILE go together"):
         bad = InferConfig(inputs=folder.inputs, output_dir=tmp_path / "o", backend="onnxruntime")
-        _resolve_infer_backend(bad, _open_source(bad.inputs))
+        choose_backend(bad, open_source(bad.inputs))
 
 
 def test_bench_openvino_rows_carry_fps_and_flops(model):
-    config = bench.BenchConfig(sizes=((48, 64),), modes=("pair", "stream"), precisions=("fp32",),
+    config = bench.BenchConfig(sizes=((64, 96),), modes=("pair", "stream"), precisions=("fp32",),
                                backends=("eager", "openvino"), threads=1, warmup=0, repeats=2, peers=(),
                                memory=False, yardstick=False)
     report = bench.run_benchmark({"neuflow": model}, config)
@@ -197,7 +223,7 @@ def test_bench_openvino_rows_carry_fps_and_flops(model):
         assert fast.gflops == pytest.approx(eager.gflops) and fast.params == eager.params
 
 
-def test_cli_infer_and_eval_with_openvino(tmp_path, capsys):
+def test_cli_infer_and_eval_with_openvino(tiny_weights, tmp_path, capsys):
     import json
 
     import cv2
@@ -213,14 +239,14 @@ def test_cli_infer_and_eval_with_openvino(tmp_path, capsys):
     for backend in ("torch", "openvino"):
         out = tmp_path / backend
         assert main(["infer", str(tmp_path / "a.png"), str(tmp_path / "b.png"), "-o", str(out), "--backend", backend,
-                     "--precision", "fp32", "--no-progress"]) == 0
+                     "--precision", "fp32", "--weights", tiny_weights, "--no-progress"]) == 0
         flows[backend] = read_flow(out / "a.flo")[0]
     np.testing.assert_allclose(flows["openvino"], flows["torch"], atol=1e-3)
     epe = {}
     for backend in ("torch", "openvino"):
         path = tmp_path / f"{backend}.json"
         assert main(["eval", "--dataset", "synthetic", "--count", "2", "--size", "64x96", "--backend", backend,
-                     "--json", str(path), "--no-progress"]) == 0
+                     "--weights", tiny_weights, "--json", str(path), "--no-progress"]) == 0
         epe[backend] = json.loads(path.read_text())["metrics"]["epe"]
     assert epe["openvino"] == pytest.approx(epe["torch"], abs=1e-3)
     capsys.readouterr()

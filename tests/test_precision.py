@@ -45,12 +45,16 @@ def test_prepare_does_not_touch_the_original(reference):
     assert next(model.parameters()).dtype == torch.float32
 
 
-def test_resolve_precision():
+@pytest.mark.parametrize("native_bf16, auto_cpu", [(True, "bf16"), (False, "fp32")], ids=["amx", "no-amx"])
+def test_resolve_precision(monkeypatch, native_bf16, auto_cpu):
+    monkeypatch.setattr(neuflow.precision, "cpu_has_native_bf16", lambda: native_bf16)  # the host's CPU does not matter
     assert resolve_precision("fp32", "cpu") == "fp32"
-    assert resolve_precision("auto", "cpu") in ("bf16", "fp32")
+    assert resolve_precision("auto", "cpu") == auto_cpu
     assert resolve_precision("auto", "cuda") == "fp16"
-    with pytest.raises(neuflow.InputError, match="precision must be one of auto, fp32, bf16, fp16, got 'int8'"):
-        resolve_precision("int8", "cpu")
+    with pytest.raises(neuflow.InputError, match="precision must be one of auto, fp32, bf16, fp16, int8, got 'int4'"):
+        resolve_precision("int4", "cpu")
+    with pytest.raises(neuflow.InputError, match="precision 'int8' runs on the OpenVINO backend"):
+        resolve_precision("int8", "cpu")  # PyTorch has no int8 path
     with pytest.raises(neuflow.InputError, match="'fp16' needs a CUDA device"):
         resolve_precision("fp16", "cpu")
 

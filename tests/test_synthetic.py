@@ -15,7 +15,7 @@ from neuflow.data.synthetic import images as synthetic_images
 from neuflow.data.synthetic import (MotionConfig, PhotometricConfig, SyntheticConfig, SyntheticFlowDataset,
                                     generate_pair)
 from neuflow.data.synthetic.textures import TEXTURES, procedural_texture
-from neuflow.errors import InputError, MissingFileError
+from neuflow.errors import InputError, MissingDependencyError, MissingFileError
 
 SIZE = (64, 96)
 CLEAN = SyntheticConfig(photometric=PhotometricConfig.none())
@@ -189,8 +189,8 @@ def test_image_folder_textures(tmp_path):
     cfg = SyntheticConfig(image_folder=str(tmp_path), image_share=1.0, photometric=PhotometricConfig.none())
     s = generate_pair(0, SIZE, cfg)
     img = s["img0"].astype(int)
-    # Every layer is a crop of a red image (channel gains may scale red, never create green or blue).
-    assert (img[..., 1:] <= 3).all(-1).mean() > 0.99 and (img[..., 0] > 150).mean() > 0.99
+    # Every layer is a view of a red image: gains, gamma and saturation changes keep red dominant.
+    assert (img[..., 0] > 2 * img[..., 1:].max(-1)).mean() > 0.99 and (img[..., 0] > 120).mean() > 0.99
 
 
 def test_builtin_images(monkeypatch):
@@ -200,7 +200,7 @@ def test_builtin_images(monkeypatch):
     assert a["img0"].std() > 5
     synthetic_images._load.cache_clear()
     monkeypatch.setitem(sys.modules, "skimage", None)  # as if scikit-image were not installed
-    with pytest.raises(MissingFileError, match=r"builtin_images=True needs scikit-image.*pip install"):
+    with pytest.raises(MissingDependencyError, match=r"builtin_images=True needs scikit-image.*pip install"):
         generate_pair(1, SIZE, cfg)
     synthetic_images._load.cache_clear()
 

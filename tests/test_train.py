@@ -330,7 +330,7 @@ def test_stage_configs_build_their_datasets_from_fake_trees(tmp_path, stage):
 
 
 def _fake_trees(tmp_path: Path) -> Path:
-    from test_datasets import make_dataset_trees
+    from helpers import make_dataset_trees
     return make_dataset_trees(tmp_path / "datasets")
 
 

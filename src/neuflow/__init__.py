@@ -5,17 +5,24 @@ Example:
     >>> flow = neuflow.estimate_flow(frame0, frame1)   # doctest: +SKIP  (H x W x 3 uint8 -> H x W x 2)
 """
 
-__version__ = "0.1.0"
+from ._version import __version__
 
-from .api import FlowStream, estimate_flow
+from . import _limits
+
+_limits.limit_opencv()  # before anything imports cv2: OpenCV reads its pixel limit once, at import
+
+from .api import FlowStream, estimate_flow, warm_up
+from .backends import clear_backend_cache
 from .checkpoint import load_model
-from .errors import CheckpointError, FileFormatError, InputError, MissingFileError, NeuFlowError
+from .errors import (CheckpointError, ExportError, FileFormatError, InputError, MissingDependencyError,
+                     MissingFileError, NeuFlowError, OutputError)
 from .io import read_flow, read_image, write_flow
 from .models import FrameFeatures, NeuFlow, Padding, neuflow_test, neuflow_v1
 from .viz import flow_to_color
 
 __all__ = [
-    "CheckpointError", "FileFormatError", "FlowStream", "FrameFeatures", "InputError", "MissingFileError", "NeuFlow",
-    "NeuFlowError", "Padding", "estimate_flow", "flow_to_color", "load_model", "neuflow_test", "neuflow_v1",
-    "read_flow", "read_image", "write_flow",
+    "CheckpointError", "ExportError", "FileFormatError", "FlowStream", "FrameFeatures", "InputError",
+    "MissingDependencyError", "MissingFileError", "NeuFlow", "NeuFlowError", "OutputError", "Padding", "__version__",
+    "estimate_flow", "flow_to_color", "load_model", "neuflow_test", "neuflow_v1", "read_flow", "read_image",
+    "warm_up", "write_flow", "clear_backend_cache",
 ]

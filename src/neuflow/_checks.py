@@ -3,6 +3,7 @@ with a message that says what was expected and what arrived."""
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -12,8 +13,19 @@ from .errors import InputError
 MIN_SIDE = 32
 
 
+def is_tracing() -> bool:
+    """True while the network is being turned into a graph: ``torch.compile``, ``torch.export``
+    (and the ONNX exporter built on it), the TorchScript tracer or the legacy ONNX exporter."""
+    return bool(torch.compiler.is_compiling() or torch.jit.is_tracing() or torch.onnx.is_in_onnx_export())
+
+
 def check_image_pair(img0: object, img1: object, *, min_side: int = MIN_SIDE) -> None:
-    """Check a model input pair: float tensors ``[B, 3, H, W]``, same shape, finite, large enough."""
+    """Check a model input pair: float tensors ``[B, 3, H, W]``, same shape, finite, large enough.
+
+    The shape checks hold in graphs too (they become guards on the traced shapes); the finiteness
+    check reads the values, so it runs only eagerly, not while the network is traced, compiled or
+    exported (:func:`is_tracing`): a compiled or exported graph passes NaN through to the flow.
+    """
     for name, img in (("img0", img0), ("img1", img1)):
         if not isinstance(img, Tensor):
             raise InputError(f"{name} must be a torch.Tensor of shape [B, 3, H, W], got {type(img).__name__}")
@@ -33,8 +45,32 @@ def check_image_pair(img0: object, img1: object, *, min_side: int = MIN_SIDE) ->
     h, w = img0.shape[-2:]
     if h < min_side or w < min_side:
         raise InputError(f"images must be at least {min_side}x{min_side} pixels (H x W), got {h}x{w}")
+    if is_tracing():  # a value check has no place in a graph (it would stop torch.export / fullgraph compile)
+        return
     for name, img in (("img0", img0), ("img1", img1)):
         # One reduction instead of an elementwise test: NaN and inf propagate into the sum
         # (pixel values 0..255 cannot overflow it).
         if not bool(torch.isfinite(img.sum(dtype=torch.float32))):
             raise InputError(f"{name} contains NaN or infinite values")
+
+
+def resized_size(height: int, width: int, *, max_side: int | None = None,
+                 scale: float | None = None) -> tuple[int, int]:
+    """The ``(height, width)`` the network runs at: the input scaled by ``scale``, or shrunk so that its
+    longer side is at most ``max_side`` (never enlarged by ``max_side``); at most one of the two."""
+    if max_side is not None and scale is not None:
+        raise InputError(f"give max_side or scale, not both (got max_side={max_side}, scale={scale})")
+    factor = 1.0
+    if scale is not None:
+        if not (isinstance(scale, (int, float)) and np.isfinite(scale) and scale > 0):
+            raise InputError(f"scale must be a positive number, got {scale!r}")
+        factor = float(scale)
+    elif max_side is not None:
+        if not (isinstance(max_side, int) and max_side >= MIN_SIDE):
+            raise InputError(f"max_side must be an integer >= {MIN_SIDE}, got {max_side!r}")
+        factor = min(1.0, max_side / max(height, width))
+    size = (max(1, round(height * factor)), max(1, round(width * factor)))
+    if min(size) < MIN_SIDE:
+        raise InputError(f"images must be at least {MIN_SIDE}x{MIN_SIDE} pixels (H x W) at the size the network "
+                         f"runs at; {height}x{width} resized gives {size[0]}x{size[1]}")
+    return size

@@ -7,22 +7,25 @@ as NumPy ``float32 [H, W, 2]`` in pixels of the input image (channel 0 = x, 1 = 
 
 from __future__ import annotations
 
-import contextlib
+import functools
+import math
 import os
-from typing import Any, Iterator, Literal, Sequence
+import threading
+from typing import Any, Sequence
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from ._checks import MIN_SIDE
+from ._checks import resized_size
 from ._memory import available_bytes, gib, inference_bytes
+from .backends import FlowBackend, cached_backend, check_output, open_backend
 from .errors import InputError
 from .models import FrameFeatures, Padding
-from .precision import PRECISIONS, Precision, prepare_for_inference, resolve_device, resolve_precision
+from .options import BACKENDS, FLOW_OUTPUTS, PADDINGS, PRECISIONS, FlowOutput, Precision, check_choice
 
-FlowOutput = Literal["full", "s8"]
+__all__ = ["FlowStream", "estimate_flow", "resized_size", "to_image_tensor", "warm_up"]
 
 
 def to_image_tensor(image: Any, name: str = "image") -> Tensor:
@@ -58,26 +61,39 @@ def to_image_tensor(image: Any, name: str = "image") -> Tensor:
     return tensor
 
 
-def resized_size(height: int, width: int, *, max_side: int | None = None,
-                 scale: float | None = None) -> tuple[int, int]:
-    """The ``(height, width)`` the network runs at: the input scaled by ``scale``, or shrunk so that its
-    longer side is at most ``max_side`` (never enlarged by ``max_side``); at most one of the two."""
-    if max_side is not None and scale is not None:
-        raise InputError(f"give max_side or scale, not both (got max_side={max_side}, scale={scale})")
-    factor = 1.0
-    if scale is not None:
-        if not (isinstance(scale, (int, float)) and np.isfinite(scale) and scale > 0):
-            raise InputError(f"scale must be a positive number, got {scale!r}")
-        factor = float(scale)
-    elif max_side is not None:
-        if not (isinstance(max_side, int) and max_side >= MIN_SIDE):
-            raise InputError(f"max_side must be an integer >= {MIN_SIDE}, got {max_side!r}")
-        factor = min(1.0, max_side / max(height, width))
-    size = (max(1, round(height * factor)), max(1, round(width * factor)))
-    if min(size) < MIN_SIDE:
-        raise InputError(f"images must be at least {MIN_SIDE}x{MIN_SIDE} pixels (H x W) at the size the network "
-                         f"runs at; {height}x{width} resized gives {size[0]}x{size[1]}")
-    return size
+def check_value_range(value_range: Any) -> tuple[float, float] | None:
+    """``value_range`` as ``(low, high)`` floats (or None), checked: two finite numbers, low < high."""
+    if value_range is None:
+        return None
+    try:
+        low, high = (float(v) for v in value_range)
+    except (TypeError, ValueError):
+        raise InputError(f"value_range must be (low, high), e.g. (0, 1) or (0, 255), got {value_range!r}") from None
+    if not (math.isfinite(low) and math.isfinite(high) and low < high):
+        raise InputError(f"value_range must be two finite numbers low < high, got {value_range!r}")
+    return low, high
+
+
+def _check_values(name: str, image: Tensor, was_float: bool, value_range: tuple[float, float] | None) -> None:
+    """Refuse NaN/inf, and float images outside the value range (0..255 unless ``value_range`` says)."""
+    if not bool(torch.isfinite(image.sum())):
+        raise InputError(f"{name} contains NaN or infinite values")
+    if not was_float:
+        if value_range is not None and value_range != (0.0, 255.0):
+            raise InputError(f"{name} is a uint8 image (values 0..255); value_range={value_range} is for float "
+                             "images only: leave it out")
+        return
+    low_v, high_v = (float(v) for v in torch.aminmax(image))
+    if value_range is None:
+        if 0.0 < high_v <= 1.0 and low_v >= 0.0:
+            raise InputError(f"{name} is a float image with values in 0..1 (max {high_v:.3g}), but NeuFlow takes 0..255; "
+                             "pass value_range=(0, 1) (or multiply the image by 255)")
+        value_range = (0.0, 255.0)
+    low, high = value_range
+    tolerance = 0.005 * (high - low)  # resampling may overshoot a little
+    if low_v < low - tolerance or high_v > high + tolerance:
+        raise InputError(f"{name} has values {low_v:.4g}..{high_v:.4g}, outside the value range {low:g}..{high:g}; "
+                         "pass value_range=(low, high) of your images, and undo any mean/std normalisation first")
 
 
 def _resize_images(x: Tensor, size: tuple[int, int]) -> Tensor:
@@ -95,87 +111,28 @@ def _resize_flow(flow: Tensor, size: tuple[int, int]) -> Tensor:
     return flow * torch.tensor([size[1] / w, size[0] / h], device=flow.device, dtype=flow.dtype).view(1, 2, 1, 1)
 
 
-BACKENDS = ("torch", "openvino", "auto")
-
-
-def openvino_available() -> bool:
-    """True if the optional ``openvino`` package can be imported."""
-    import importlib.util
-
-    return importlib.util.find_spec("openvino") is not None
-
-
-def resolve_backend(backend: str, device: str | torch.device | None, model: Any = None) -> str:
-    """``"auto"`` -> ``"openvino"`` for a CPU run when OpenVINO is installed, else ``"torch"``."""
-    if backend not in BACKENDS:
-        raise InputError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-    if backend != "auto":
-        return backend
-    if device is None and model is not None:
-        device = next(model.parameters()).device
-    on_cpu = resolve_device(device).type == "cpu"
-    return "openvino" if on_cpu and openvino_available() else "torch"
-
-
 class _Runner:
-    """What :func:`estimate_flow` and :class:`FlowStream` share: model, device, precision, resizing."""
+    """What :func:`estimate_flow` and :class:`FlowStream` share: the backend, resizing, the output."""
 
     def __init__(self, model: Any, weights: str | os.PathLike | None, device: str | torch.device | None,
                  precision: Precision, output: FlowOutput, max_side: int | None, scale: float | None,
-                 padding: str, backend: str = "torch") -> None:
-        if precision not in PRECISIONS:
-            raise InputError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
-        if output not in ("full", "s8"):
-            raise InputError(f"output must be 'full' or 's8', got {output!r}")
-        if padding not in ("sintel", "kitti"):
-            raise InputError(f"padding must be 'sintel' or 'kitti', got {padding!r}")
+                 padding: str, backend: str = "torch", value_range: Any = None, lazy_openvino: bool = False) -> None:
+        self.value_range = check_value_range(value_range)
+        check_choice("precision", precision, PRECISIONS)
+        check_choice("output", output, FLOW_OUTPUTS)
+        check_choice("padding", padding, PADDINGS)
+        check_choice("backend", backend, BACKENDS)
         resized_size(1024, 1024, max_side=max_side, scale=scale)  # validate the options early
-        if model is None:
-            from .checkpoint import load_model
-
-            model = load_model(weights, device=resolve_device(device))
-        elif weights is not None:
+        if model is not None and weights is not None:
             raise InputError("give model or weights, not both")
-        if backend not in BACKENDS:
-            raise InputError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-        if isinstance(model, torch.nn.Module) and resolve_backend(backend, device, model) == "openvino":
-            from .openvino_model import OpenVinoFlowModel
-
-            if device is not None and torch.device(device).type != "cpu":
-                raise InputError(f"backend 'openvino' runs on the CPU; got device {str(device)!r}")
-            model = OpenVinoFlowModel(model, precision=precision)
-        self.is_torch = isinstance(model, torch.nn.Module)
-        #: the model has encode/decode and both outputs (PyTorch or OpenVINO), not only pairs -> full flow
-        self.staged = self.is_torch or getattr(model, "is_compiled", False)
-        if self.is_torch:
-            param = next(model.parameters())
-            self.device = resolve_device(device) if device is not None else param.device
-            precision = resolve_precision(precision, self.device)
-            if not (precision == "fp32" and param.dtype == torch.float32 and param.device == self.device):
-                model = prepare_for_inference(model, precision=precision, device=self.device)  # a copy
-        elif self.staged:
-            self.device = torch.device("cpu")
-        else:
-            if output != "full":
-                raise InputError(f"output={output!r} needs a PyTorch model; an exported model gives the full flow")
-            if precision not in ("fp32", "auto"):
-                raise InputError(f"precision={precision!r} needs a PyTorch model; an exported model runs as exported")
-            self.device = torch.device("cpu")
-        self.model, self.output = model, output
-        self.max_side, self.scale, self.padding = max_side, scale, padding
-
-    @contextlib.contextmanager
-    def context(self) -> Iterator[None]:
-        """Inference mode, and eval mode (restored afterwards)."""
-        was_training = self.is_torch and self.model.training
-        if was_training:
-            self.model.eval()
-        try:
-            with torch.inference_mode():
-                yield
-        finally:
-            if was_training:
-                self.model.train()
+        # loaded, prepared and compiled models are kept between calls (neuflow.backends.cache)
+        build = functools.partial(open_backend, lazy_openvino=lazy_openvino)
+        tag = "lazy" if lazy_openvino and backend == "auto" else ""
+        self.backend: FlowBackend = cached_backend(build, model, weights=weights, backend=backend, device=device,
+                                                   precision=precision, tag=tag)
+        check_output(self.backend, output)
+        self.device = self.backend.device
+        self.output, self.max_side, self.scale, self.padding = output, max_side, scale, padding
 
     def prepare(self, images: Sequence[Any], names: Sequence[str]) -> tuple[Tensor, tuple[int, int]]:
         """Images -> (one batch ``[N, 3, h, w]`` on the device at the network's size, input ``(H, W)``)."""
@@ -188,9 +145,11 @@ class _Runner:
         net_size = resized_size(*size, max_side=self.max_side, scale=self.scale)
         self._check_memory(len(tensors), size, net_size)
         x = torch.cat([t.to(self.device).float() for t in tensors], dim=0)
-        for name, image in zip(names, x):
-            if not bool(torch.isfinite(image.sum())):
-                raise InputError(f"{name} contains NaN or infinite values")
+        for name, image, t in zip(names, x, tensors):
+            _check_values(name, image, t.is_floating_point(), self.value_range)
+        if self.value_range is not None and self.value_range != (0.0, 255.0):
+            low, high = self.value_range
+            x = (x - low) * (255.0 / (high - low))  # the network takes 0..255
         return _resize_images(x, net_size), size
 
     def _check_memory(self, n_images: int, size: tuple[int, int], net_size: tuple[int, int]) -> None:
@@ -209,37 +168,45 @@ class _Runner:
         return [f.permute(1, 2, 0).cpu().numpy().astype(np.float32) for f in flow]
 
     def full_flow(self, flows: list[Tensor], height: int, width: int) -> Tensor:
-        """The model's output list -> the flow ``[N, 2, h, w]`` in pixels at network size."""
+        """The backend's output list -> the flow ``[N, 2, h, w]`` in pixels at network size."""
         if self.output == "full":
             return flows[-1]
         # 's8': skip the convex upsampler; bilinear x8 as the official train-mode path, then crop.
-        factor = self.model.config["upsample_factor"]
-        up = factor * F.interpolate(flows[0].float(), scale_factor=float(factor), mode="bilinear", align_corners=True)
+        factor = self.backend.network.config["upsample_factor"] if self.backend.network is not None else 8
+        up = factor * F.interpolate(flows[-1].float(), scale_factor=float(factor), mode="bilinear",
+                                    align_corners=True)
         return Padding.for_size(height, width, mode=self.padding).crop(up)
 
     def pair_flow(self, x0: Tensor, x1: Tensor) -> Tensor:
         """Flow ``[N, 2, h, w]`` for a batch of pairs at network size."""
-        if not self.staged:
-            return self.model(x0, x1)
-        flows = self.model(x0, x1, output=self.output, padding=self.padding)
+        flows = self.backend.pair(x0, x1, output=self.output, padding=self.padding)
         return self.full_flow(flows, *x0.shape[-2:])
 
 
 def estimate_flow(img0: Any, img1: Any, *, model: Any = None, weights: str | os.PathLike | None = None,
                   device: str | torch.device | None = None, precision: Precision = "auto",
                   output: FlowOutput = "full", max_side: int | None = None, scale: float | None = None,
-                  padding: str = "sintel", backend: str = "torch") -> np.ndarray:
+                  padding: str = "sintel", backend: str = "auto", return_tensor: bool = False,
+                  value_range: tuple[float, float] | None = None) -> np.ndarray | Tensor:
     """Optical flow from ``img0`` to ``img1``.
 
     Args:
         img0, img1: NumPy ``uint8 [H, W, 3]`` RGB (e.g. from :func:`neuflow.io.read_image`), or
             tensors ``[3, H, W]`` / ``[1, 3, H, W]`` with values 0..255; same size, at least 32x32.
-        model: a loaded :class:`~neuflow.NeuFlow` (or :class:`neuflow.export.OnnxFlowModel`). Pass
-            one when calling repeatedly; None loads ``weights``.
-        weights: checkpoint path for a model loaded on the fly; None = the bundled default weights.
+            Float images in 0..1 (torchvision's ``ToTensor``, ptlflow) are refused unless
+            ``value_range=(0, 1)`` says so: they would give wrong flow silently.
+        model: a loaded :class:`~neuflow.NeuFlow` (never changed: one in train mode is run as an
+            eval-mode copy, so threads may share a model), or a ready backend
+            (:class:`~neuflow.backends.FlowBackend`: an ``OpenVinoFlowModel``, an ``OnnxFlowModel``,
+            a ``TorchBackend``), which is run as built. Pass one when calling repeatedly; None
+            loads ``weights``. Loaded, cast and compiled models are cached between calls
+            (:mod:`neuflow.backends.cache`), so a loop pays only the network.
+        weights: checkpoint path or registry name (``"things"``, ``"sintel"``, ``"synthetic"``;
+            :mod:`neuflow.pretrained`) for a model loaded on the fly; None = the bundled default weights.
         device: where to run; default: the model's device, or cuda when available for a new model.
         precision: ``"auto"`` (default: the fastest measured for the device, bf16 on CPUs with
-            AMX/AVX512-BF16, fp16 on CUDA, else fp32), ``"fp32"``, ``"bf16"`` or ``"fp16"`` (CUDA);
+            AMX/AVX512-BF16, fp16 on CUDA, else fp32), ``"fp32"``, ``"bf16"``, ``"fp16"`` (CUDA) or
+            ``"int8"`` (OpenVINO on the CPU, post-training quantization: :mod:`neuflow.backends.int8`);
             see :mod:`neuflow.precision`. A model whose weights are in another dtype or
             on another device is run as a converted copy (the given model is not changed).
         output: ``"full"`` (convex upsampling, the model's output) or ``"s8"`` (the 1/8 flow
@@ -248,14 +215,22 @@ def estimate_flow(img0: Any, img1: Any, *, model: Any = None, weights: str | os.
             (the flow is resized back and its vectors rescaled).
         scale: resize the images by this factor instead (e.g. 0.5).
         padding: ``"sintel"`` (even) or ``"kitti"`` (bottom) padding to a multiple of 16.
-        backend: ``"torch"`` (default), ``"openvino"`` (the network compiled by OpenVINO, CPU
-            only: the fastest CPU path, but each new input size costs a few seconds of compilation
-            on the first call; see :mod:`neuflow.openvino_model`) or ``"auto"`` (OpenVINO on the
-            CPU when it is installed, else PyTorch). For repeated calls with OpenVINO, pass
-            ``model=OpenVinoFlowModel(...)`` or use :class:`FlowStream`, which keep the compiled graphs.
+        backend: ``"auto"`` (default): on a CPU with OpenVINO installed, PyTorch for the first
+            calls of a size and OpenVINO from its 50th call on (the call that compiles it takes a few
+            seconds; see :mod:`neuflow.backends.switching` and :func:`warm_up`), else PyTorch;
+            ``"torch"``; ``"openvino"`` (the network compiled by OpenVINO, CPU only: the fastest CPU
+            path, each new input size compiled on its first call; see :mod:`neuflow.backends.openvino`);
+            ``"onnxruntime"`` needs ``model=OnnxFlowModel(...)``. Ignored for a ready backend.
+        return_tensor: return a float32 tensor ``[2, H, W]`` (``[1, 2, H, W]`` for 4-d input
+            tensors) on ``img0``'s device (the CPU for NumPy input) instead of a NumPy array: the
+            torchvision layout, with no copy to the host for GPU pipelines.
+        value_range: ``(low, high)`` of float images, e.g. ``(0, 1)``; they are mapped to the 0..255
+            the network takes. None (default): 0..255, and float input with values in 0..1 is
+            refused. Float values outside the range (e.g. mean/std-normalised images) are refused.
 
     Returns:
-        float32 ``[H, W, 2]`` flow in pixels of the input images (channel 0 = x, 1 = y).
+        float32 ``[H, W, 2]`` NumPy flow in pixels of the input images (channel 0 = x, 1 = y), or
+        the tensor of ``return_tensor``.
 
     Example:
         >>> import neuflow, numpy as np
@@ -264,11 +239,41 @@ def estimate_flow(img0: Any, img1: Any, *, model: Any = None, weights: str | os.
         >>> flow.shape, flow.dtype
         ((64, 96, 2), dtype('float32'))
     """
-    runner = _Runner(model, weights, device, precision, output, max_side, scale, padding, backend)
+    runner = _Runner(model, weights, device, precision, output, max_side, scale, padding, backend, value_range,
+                     lazy_openvino=True)
     x, size = runner.prepare([img0, img1], ["img0", "img1"])
-    with runner.context():
+    with torch.inference_mode():
         flow = runner.pair_flow(x[:1], x[1:])
+    if return_tensor:  # [1, 2, H, W] at the input size, on the input's device
+        out = _resize_flow(flow.float(), size).to(img0.device if isinstance(img0, Tensor) else "cpu")
+        out = out.clone() if out.is_inference() else out  # a plain tensor: in-place use allowed
+        return out if isinstance(img0, Tensor) and img0.dim() == 4 else out[0]
     return runner.to_numpy(flow, size)[0]
+
+
+def warm_up(height: int, width: int, *, model: Any = None, weights: str | os.PathLike | None = None,
+            device: str | torch.device | None = None, precision: Precision = "auto", output: FlowOutput = "full",
+            padding: str = "sintel", backend: str = "auto") -> str:
+    """Pay the first-call costs of :func:`estimate_flow` for ``height x width`` images now.
+
+    Loads (and casts) the model into the cache and, where ``estimate_flow`` would switch to OpenVINO
+    later (``backend="auto"`` on a CPU with OpenVINO) or runs it (``"openvino"``), compiles the size,
+    so that the next calls with the same arguments pay only the network. The size is the network's
+    input size (after any ``max_side`` / ``scale`` resize).
+
+    Returns:
+        the name of the backend the next calls run (``"torch"``, ``"openvino"``...).
+    """
+    runner = _Runner(model, weights, device, precision, output, None, None, padding, backend, None,
+                     lazy_openvino=True)
+    backend_ = runner.backend
+    shape = (1, 3, height, width)
+    if hasattr(backend_, "warm_up"):
+        return "openvino" if backend_.warm_up(shape, output=output, padding=padding) else backend_.torch.name
+    zeros = torch.zeros(shape, device=runner.device)
+    with torch.inference_mode():
+        backend_.pair(zeros, zeros, output=output, padding=padding)
+    return backend_.name
 
 
 def _cat_features(parts: Sequence[FrameFeatures]) -> FrameFeatures:
@@ -291,7 +296,11 @@ class FlowStream:
     two encodes. The flows equal :func:`estimate_flow` on each consecutive pair.
 
     Args: as :func:`estimate_flow` (``model``, ``weights``, ``device``, ``precision``, ``output``,
-        ``max_side``, ``scale``, ``padding``, ``backend``). All frames must have the same size.
+        ``max_side``, ``scale``, ``padding``, ``backend``, ``value_range``). All frames must have the same size.
+
+    Threads: :meth:`push`, :meth:`push_many` and :meth:`reset` hold a lock, so calls from several
+    threads are serialised (each flow is then from the frame pushed just before it, whichever
+    thread pushed it); for two videos use two streams.
         With ``backend="openvino"`` the graphs are compiled on the first frames (a few seconds)
         and reused for the rest of the stream.
 
@@ -308,15 +317,19 @@ class FlowStream:
     def __init__(self, model: Any = None, *, weights: str | os.PathLike | None = None,
                  device: str | torch.device | None = None, precision: Precision = "auto",
                  output: FlowOutput = "full", max_side: int | None = None, scale: float | None = None,
-                 padding: str = "sintel", backend: str = "torch") -> None:
-        self._runner = _Runner(model, weights, device, precision, output, max_side, scale, padding, backend)
+                 padding: str = "sintel", backend: str = "torch",
+                 value_range: tuple[float, float] | None = None) -> None:
+        self._runner = _Runner(model, weights, device, precision, output, max_side, scale, padding, backend,
+                               value_range)
+        self._lock = threading.RLock()
         self.reset()
 
     def reset(self) -> None:
         """Forget the previous frame (e.g. after a cut); the next push returns None."""
-        self._previous: FrameFeatures | Tensor | None = None
-        self._size: tuple[int, int] | None = None
-        self.frames_seen = 0
+        with self._lock:
+            self._previous: FrameFeatures | Tensor | None = None
+            self._size: tuple[int, int] | None = None
+            self.frames_seen = 0
 
     @property
     def frame_size(self) -> tuple[int, int] | None:
@@ -337,6 +350,10 @@ class FlowStream:
         """
         if not frames:
             return []
+        with self._lock:  # one push at a time: the stream's previous frame is shared state
+            return self._push_many(frames)
+
+    def _push_many(self, frames: Sequence[Any]) -> list[np.ndarray]:
         names = [f"frame {self.frames_seen + i}" for i in range(len(frames))]
         runner = self._runner
         x, size = runner.prepare(frames, names)
@@ -345,21 +362,22 @@ class FlowStream:
                              f"{self._size[0]}x{self._size[1]} (H x W); call reset() between streams")
         self._size = size
         self.frames_seen += len(frames)
-        with runner.context():
-            if not runner.staged:  # an ONNX model has no encode/decode: keep the previous image
+        backend = runner.backend
+        with torch.inference_mode():
+            if not backend.streaming:  # e.g. an ONNX model, without encode/decode: keep the previous image
                 x_all = x if self._previous is None else torch.cat((self._previous, x))
                 self._previous = x_all[-1:]
                 if len(x_all) < 2:
                     return []
                 flow = runner.pair_flow(x_all[:-1], x_all[1:])
             else:
-                feats = runner.model.encode(x, padding=runner.padding, context=runner.output == "full")
+                feats = backend.encode(x, padding=runner.padding, context=runner.output == "full")
                 f_all = feats if self._previous is None else _cat_features([self._previous, feats])
                 self._previous = _slice_features(f_all, slice(-1, None))
                 n = f_all.s8.shape[0]
                 if n < 2:
                     return []
-                flows = runner.model.decode(_slice_features(f_all, slice(0, n - 1)),
-                                            _slice_features(f_all, slice(1, n)), output=runner.output)
+                flows = backend.decode(_slice_features(f_all, slice(0, n - 1)),
+                                       _slice_features(f_all, slice(1, n)), output=runner.output)
                 flow = runner.full_flow(flows, *x.shape[-2:])
         return runner.to_numpy(flow, size)

@@ -6,16 +6,27 @@ One loader accepts:
 * a bare state dict,
 * this project's weight files and training checkpoints (a dict with ``'model'`` plus metadata:
   ``'format': 'neuflow'``, ``'model_config'``, ``'meta'``...),
-* state dicts saved from a DistributedDataParallel wrapper (``module.`` prefixes).
+* state dicts saved from a DistributedDataParallel wrapper (``module.`` prefixes), ``torch.compile``
+  or a Lightning module holding the network (``model.`` ...), and ptlflow's NeuFlow checkpoints
+  (``{'state_dict': ..., 'hyper_parameters': ...}``): see :func:`neuflow.pretrained.official_keys`,
+* a registry name instead of a path (``"things"``, ``"sintel"``, ``"synthetic"``; see
+  :mod:`neuflow.pretrained`).
 
 Files are always read with ``torch.load(..., weights_only=True)``, so loading never runs code
-from the file.
+from the file. Before that, the sizes a zip checkpoint's entries declare are checked (at most
+:data:`MAX_INFLATION` times the file's size: ``torch.save`` stores them uncompressed); after it,
+every state-dict value must be a tensor and every floating-point weight finite, and a
+``model_config`` is checked (types and ranges, :data:`MODEL_CONFIG_RANGES`, then its shapes on
+the meta device against the state dict) before the network is built.
 """
 
 from __future__ import annotations
 
+import argparse
+import contextlib
 import io
 import os
+import zipfile
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
@@ -23,13 +34,21 @@ from typing import Any, Mapping
 import torch
 from torch import Tensor
 
+from ._bounded import short_repr
 from ._fileio import atomic_path
 from .errors import CheckpointError, MissingFileError
 from .models import NeuFlow
+from .pretrained import official_keys, resolve_weights
 
 #: Name of the weights bundled with the package (trained by this project on synthetic data).
 DEFAULT_WEIGHTS_NAME = "neuflow_synthetic_v1.pt"
 FORMAT = "neuflow"
+#: Most a zip checkpoint's entries may declare, uncompressed, relative to the file's size.
+MAX_INFLATION = 4
+#: Allowed values of each NeuFlow constructor argument in a checkpoint's ``model_config`` (inclusive).
+MODEL_CONFIG_RANGES = {"feature_dim": (1, 512), "num_attention_layers": (0, 16), "ffn_expansion": (1, 16),
+                       "refine_radius": (0, 16), "refine_width": (1, 512), "refine_layers": (0, 32),
+                       "upsample_factor": (8, 8)}
 
 
 def default_weights_path() -> Path | None:
@@ -41,15 +60,19 @@ def default_weights_path() -> Path | None:
 def read_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Read a checkpoint file into ``{'model': state_dict, ...metadata}`` (nothing is executed).
 
+    ``path`` may be a registry name (:func:`neuflow.pretrained.resolve_weights`).
+
     Raises:
-        MissingFileError: the file does not exist.
+        MissingFileError: the file does not exist (or a registry name is not fetched yet).
         CheckpointError: the file is not a PyTorch checkpoint, or holds no state dict.
     """
-    path = Path(path)
+    path = resolve_weights(path)
     if not path.is_file():
         raise MissingFileError(f"checkpoint not found: {path}")
+    _check_archive(path)
     try:
-        obj = torch.load(path, map_location=map_location, weights_only=True)
+        with _allow_namespace():  # ptlflow's Lightning checkpoints keep argparse.Namespace hyper-parameters
+            obj = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:  # torch raises many types for corrupt/foreign files
         # torch's first sentence says what failed; the rest suggests weights_only=False, which is
         # exactly what an untrusted file must not get
@@ -71,22 +94,93 @@ def read_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
         raise CheckpointError(f"{path} has no state dict: expected a dict of tensors or a dict with key 'model', "
                               f"found keys: {keys}")
     state = ckpt["model"]
-    if state and all(str(k).startswith("module.") for k in state):
-        state = {str(k)[len("module."):]: v for k, v in state.items()}
-    ckpt["model"] = dict(state)
+    ckpt["model"] = official_keys(state)  # module./model./_orig_mod. prefixes removed
+    _check_state(ckpt["model"], path)
     return ckpt
+
+
+def _check_archive(path: Path) -> None:
+    """Refuse a zip checkpoint whose entries declare more than :data:`MAX_INFLATION` x its size."""
+    try:
+        if not zipfile.is_zipfile(path):
+            return  # the legacy format, or not a checkpoint: torch.load says which
+        with zipfile.ZipFile(path) as archive:
+            infos = archive.infolist()
+    except (OSError, zipfile.BadZipFile, ValueError, EOFError):
+        return  # torch.load reports the damage
+    size = path.stat().st_size
+    declared = sum(info.file_size for info in infos)
+    if declared > MAX_INFLATION * size + (1 << 20):
+        packed = sum(info.compress_type != zipfile.ZIP_STORED for info in infos)
+        raise CheckpointError(f"{path}: its zip entries declare {declared} bytes uncompressed, more than "
+                              f"{MAX_INFLATION}x the file's {size} bytes ({packed} of {len(infos)} entries "
+                              "compressed; torch.save stores them uncompressed): refused before loading")
+
+
+def _check_state(state: Mapping[Any, Any], path: Path | str) -> None:
+    """Every value a tensor, every floating-point tensor finite."""
+    for key, value in state.items():
+        if not isinstance(value, Tensor):
+            raise CheckpointError(f"{path}: state dict entry {short_repr(key)} is a {type(value).__name__}, "
+                                  "expected a tensor (a state dict maps names to tensors)")
+    for key, value in state.items():
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            bad = int((~torch.isfinite(value)).sum())
+            raise CheckpointError(f"{path}: weights {short_repr(key)} hold {bad} NaN or infinite value(s) of "
+                                  f"{value.numel()}; such weights give NaN flow (a diverged training run?)")
+
+
+def check_model_config(config: Any, source: str) -> dict[str, int]:
+    """A checkpoint's ``model_config`` as NeuFlow keyword arguments, checked for names, types and
+    :data:`MODEL_CONFIG_RANGES` (so nothing huge or negative is ever built)."""
+    if not isinstance(config, Mapping):
+        raise CheckpointError(f"{source}: 'model_config' must be a dict, got {type(config).__name__}")
+    unknown = [k for k in config if k not in MODEL_CONFIG_RANGES]
+    if unknown:
+        raise CheckpointError(f"{source}: unknown model_config entries {short_repr(unknown)}; known: "
+                              f"{', '.join(MODEL_CONFIG_RANGES)}")
+    out = {}
+    for key, value in config.items():
+        low, high = MODEL_CONFIG_RANGES[key]
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise CheckpointError(f"{source}: model_config {key} must be an integer, got {short_repr(value)}")
+        if not low <= value <= high:
+            allowed = f"{low}" if low == high else f"{low}..{high}"
+            raise CheckpointError(f"{source}: model_config {key} must be {allowed}, got {value}")
+        out[key] = int(value)
+    return out
+
+
+def model_from_config(config: Any, state: Mapping[str, Tensor], *, source: str) -> NeuFlow:
+    """A NeuFlow built from a checked ``model_config`` with ``state`` loaded; the shapes are compared
+    on the meta device first, so a config that does not fit the weights allocates nothing."""
+    kwargs = check_model_config(config if config is not None else {}, source)
+    with torch.device("meta"):
+        probe = NeuFlow(**kwargs)
+    report = _mismatch_report(probe, state)
+    if report:
+        raise CheckpointError(f"{source} does not match the NeuFlow v1 architecture: {report}")
+    model = NeuFlow(**kwargs)
+    load_state_dict_checked(model, state, source=source)
+    return model
+
+
+def _allow_namespace():
+    """Let ``weights_only`` loading rebuild ``argparse.Namespace`` (plain attributes, no code)."""
+    safe_globals = getattr(torch.serialization, "safe_globals", None)
+    return safe_globals([argparse.Namespace]) if safe_globals is not None else contextlib.nullcontext()
 
 
 def _mismatch_report(model: torch.nn.Module, state: Mapping[str, Tensor]) -> str | None:
     expected = model.state_dict()
     missing = [k for k in expected if k not in state]
-    unexpected = [k for k in state if k not in expected]
+    unexpected = [str(k) for k in state if k not in expected]
     shapes = [f"{k}: file {list(state[k].shape)} vs model {list(expected[k].shape)}"
               for k in expected if k in state and isinstance(state[k], Tensor)
               and state[k].shape != expected[k].shape]
 
     def listing(items: list[str]) -> str:
-        shown = ", ".join(items[:5])
+        shown = ", ".join(item[:160] for item in items[:5])
         return shown + (f", ... ({len(items) - 5} more)" if len(items) > 5 else "")
 
     parts = []
@@ -108,17 +202,21 @@ def load_state_dict_checked(model: torch.nn.Module, state: Mapping[str, Tensor],
 
 
 def load_model(weights: str | os.PathLike | None = None, *, device: str | torch.device = "cpu",
-               eval_mode: bool = True) -> NeuFlow:
+               eval_mode: bool = True, download: bool = False) -> NeuFlow:
     """Build a NeuFlow and load weights into it.
 
     Args:
-        weights: a checkpoint path (official ``.pth``, project weights or training checkpoint), or
-            None for the bundled default weights.
+        weights: a checkpoint path (official ``.pth``, project weights, training checkpoint or
+            ptlflow ``.ckpt``), a registry name (``"things"``, ``"sintel"``, ``"synthetic"``:
+            :mod:`neuflow.pretrained`), or None for the bundled default weights.
         device: where to put the model.
         eval_mode: return the model in eval mode.
+        download: fetch a registry file that is not cached yet (nothing downloads otherwise: a
+            name not fetched raises :class:`MissingFileError` naming ``neuflow weights fetch``).
 
     Example:
-        >>> model = load_model("neuflow_things.pth", device="cuda")  # doctest: +SKIP
+        >>> model = load_model("things", download=True, device="cuda")  # doctest: +SKIP
+        >>> model = load_model("neuflow_things.pth")  # doctest: +SKIP
     """
     if weights is None:
         path = default_weights_path()
@@ -126,15 +224,9 @@ def load_model(weights: str | os.PathLike | None = None, *, device: str | torch.
             raise MissingFileError("this install has no bundled default weights; pass a checkpoint path "
                                    "(--weights PATH on the command line)")
         weights = path
+    weights = resolve_weights(weights, download=download)  # a registry name -> its file
     ckpt = read_checkpoint(weights)
-    config = ckpt.get("model_config") or {}
-    if not isinstance(config, Mapping):
-        raise CheckpointError(f"{weights}: 'model_config' must be a dict, got {type(config).__name__}")
-    try:
-        model = NeuFlow(**config)
-    except TypeError as exc:
-        raise CheckpointError(f"{weights}: unknown model_config entries {dict(config)}: {exc}") from exc
-    load_state_dict_checked(model, ckpt["model"], source=str(weights))
+    model = model_from_config(ckpt.get("model_config"), ckpt["model"], source=str(weights))
     model.to(device)
     return model.eval() if eval_mode else model
 

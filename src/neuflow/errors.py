@@ -31,3 +31,19 @@ class MissingFileError(NeuFlowError, FileNotFoundError):
 
 class ExportError(NeuFlowError, RuntimeError):
     """A model could not be exported, or the exported file does not reproduce the PyTorch model."""
+
+
+class OutputError(NeuFlowError, OSError):
+    """An output file or folder cannot be written."""
+
+
+class MissingDependencyError(NeuFlowError, ImportError):
+    """An optional package that the requested feature needs is not installed (the message says how to install it)."""
+
+
+class DownloadError(NeuFlowError, RuntimeError):
+    """A download failed (network, HTTP status, truncated or wrong file); nothing was saved."""
+
+
+class TrainingError(NeuFlowError, RuntimeError):
+    """Training cannot go on (e.g. a non-finite loss); the checkpoints written before are intact."""

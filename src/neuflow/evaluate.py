@@ -12,11 +12,10 @@ The protocol is written down in ``docs/evaluation.md``. In short:
 
 from __future__ import annotations
 
-import contextlib
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator, Literal, Sequence
+from typing import Any, Iterator, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -24,25 +23,12 @@ from torch import Tensor
 from torch.utils.data import Dataset
 from tqdm import tqdm
 
+from .backends import FlowBackend, FlowFn, FunctionBackend, TorchBackend
+from .data import registry as _registry
 from .errors import InputError
 from .metrics import METRIC_NAMES, MetricAccumulator
 from .models import NeuFlow
-
-Resolution = Literal["full", "s8"]
-Precision = Literal["fp32", "bf16", "fp16"]
-#: A flow method other than NeuFlow: ``(img0, img1)`` ``[1, 3, H, W]`` 0..255 -> flow ``[1, 2, H, W]``.
-FlowFn = Callable[[Tensor, Tensor], Tensor]
-
-_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
-
-
-def autocast(precision: Precision, device: torch.device | str) -> contextlib.AbstractContextManager:
-    """Context for running a model in ``precision``: nothing for fp32, else ``torch.autocast``."""
-    if precision == "fp32":
-        return contextlib.nullcontext()
-    if precision not in _DTYPES:
-        raise InputError(f"precision must be 'fp32', 'bf16' or 'fp16', got {precision!r}")
-    return torch.autocast(device_type=torch.device(device).type, dtype=_DTYPES[precision])
+from .options import COMPUTE_PRECISIONS, PADDINGS, RESOLUTIONS, ComputePrecision, Resolution, check_choice
 
 
 def crop_to_multiple(x: Tensor, *, divisor: int = 16, padding: str = "sintel") -> Tensor:
@@ -107,9 +93,9 @@ class EvalResult:
     settings: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict (NaN becomes None)."""
+        """JSON-ready dict (NaN and inf become None; ``n_nonfinite`` says when predictions were NaN/inf)."""
         def clean(d: dict[str, Any]) -> dict[str, Any]:
-            return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in d.items()}
+            return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
         return {"resolution": self.resolution, "n_images": self.n_images, "settings": self.settings,
                 "metrics": clean(self.metrics),
                 "per_image": None if self.per_image is None else [clean(m) for m in self.per_image]}
@@ -122,6 +108,10 @@ class EvalResult:
         for p in prefixes:
             vals = [f"{int(self.metrics[p + 'n_pixels'])}"] + [f"{self.metrics[p + c]:.4f}" for c in cols[1:]]
             lines.append(f"| {p.rstrip('_') or 'all'} | " + " | ".join(vals) + " |")
+        bad = int(self.metrics.get("n_nonfinite", 0) or 0)
+        if bad:
+            lines.append(f"\nwarning: {bad} of {int(self.metrics['n_pixels'])} valid pixels have a NaN or infinite "
+                         "prediction: they count as outliers, and the EPE is not a number (broken weights or inputs?)")
         return "\n".join(lines)
 
 
@@ -136,22 +126,25 @@ def _describe(dataset: Any, i: int) -> str:
 
 
 @torch.inference_mode()
-def evaluate(model: NeuFlow | FlowFn, dataset: Sequence, *, padding: str = "sintel", max_flow: float | None = None,
-             resolution: Resolution = "full", precision: Precision = "fp32", per_image: bool = False,
+def evaluate(model: NeuFlow | FlowBackend | FlowFn, dataset: Sequence, *, padding: str = "sintel",
+             max_flow: float | None = None, resolution: Resolution = "full", precision: ComputePrecision = "fp32",
+             per_image: bool = False,
              progress: bool = True, s8_min_valid: float = 0.5, device: str | torch.device | None = None
              ) -> EvalResult:
     """Evaluate a model on every sample of ``dataset``.
 
     Args:
-        model: a :class:`~neuflow.NeuFlow` (evaluated in eval mode; its device is used), or any
-            callable ``(img0, img1) -> flow`` on ``[1, 3, H, W]`` images (full resolution only).
+        model: a :class:`~neuflow.NeuFlow` (evaluated in eval mode, where it is, under autocast
+            ``precision``), a ready :class:`~neuflow.backends.FlowBackend` (e.g. an
+            ``OpenVinoFlowModel``; run as built), or any callable ``(img0, img1) -> flow`` on
+            ``[1, 3, H, W]`` images (full resolution only).
         dataset: yields ``(img0, img1, flow, valid)`` per the dataset contract (images float
             ``[3, H, W]`` 0..255, flow ``[2, H, W]``, valid ``[H, W]``), optionally with a fifth
             element, an occlusion mask ``[H, W]`` (true = occluded), which adds the noc/occ splits.
         padding: "sintel" (even) or "kitti" (bottom) padding, or cropping for ``resolution="s8"``.
         max_flow: count only pixels with ``|gt| < max_flow`` (full-resolution pixels; Things: 400).
         resolution: "full" or "s8" (the 1/8 protocol; errors in 1/8-resolution pixels).
-        precision: "fp32", or "bf16"/"fp16" autocast.
+        precision: "fp32", or "bf16"/"fp16" autocast (for a NeuFlow; recorded in the settings).
         per_image: also return each sample's metrics.
         progress: show a progress bar (stderr).
         s8_min_valid: the 1/8 protocol's minimum fraction of valid pixels of a valid cell.
@@ -165,17 +158,19 @@ def evaluate(model: NeuFlow | FlowFn, dataset: Sequence, *, padding: str = "sint
         >>> result = evaluate(model, Motorcycle(scale=0.5))  # doctest: +SKIP
         >>> result.metrics["epe"]  # doctest: +SKIP
     """
-    if resolution not in ("full", "s8"):
-        raise InputError(f"resolution must be 'full' or 's8', got {resolution!r}")
-    if padding not in ("sintel", "kitti"):
-        raise InputError(f"padding must be 'sintel' or 'kitti', got {padding!r}")
-    is_neuflow = isinstance(model, NeuFlow) or getattr(model, "is_compiled", False)  # or an OpenVinoFlowModel
-    if resolution == "s8" and not is_neuflow:
-        raise InputError("resolution='s8' needs a NeuFlow model (other methods have no 1/8 output)")
+    check_choice("resolution", resolution, RESOLUTIONS)
+    check_choice("padding", padding, PADDINGS)
+    check_choice("precision", precision, COMPUTE_PRECISIONS)
     if isinstance(model, NeuFlow):
         model.eval()
-        device = next(model.parameters()).device
-    device = torch.device(device or "cpu")
+        backend: FlowBackend = TorchBackend(model, precision=precision, cast="autocast")
+    elif isinstance(model, FlowBackend):
+        backend = model
+    else:
+        backend = FunctionBackend(model, device=device)
+    if resolution not in backend.outputs:
+        raise InputError(f"resolution={resolution!r} needs a NeuFlow model (other methods have no 1/8 output)")
+    device = backend.device
     if len(dataset) == 0:
         raise InputError("the dataset is empty")
     acc = MetricAccumulator(max_flow=max_flow if resolution == "full" else None)
@@ -191,13 +186,11 @@ def evaluate(model: NeuFlow | FlowFn, dataset: Sequence, *, padding: str = "sint
             raise InputError(f"{_describe(dataset, i)}: flow is {list(flow.shape[-2:])} but the images are "
                              f"{list(img0.shape[-2:])}")
         if resolution == "full":
-            with autocast(precision, device):
-                pred = model(img0, img1, padding=padding)[-1] if is_neuflow else model(img0, img1)
+            pred = backend.pair(img0, img1, padding=padding)[-1]
         else:
             img0, img1, flow, valid = (crop_to_multiple(t, padding=padding) for t in (img0, img1, flow, valid))
             occ = None if occ is None else crop_to_multiple(occ, padding=padding)
-            with autocast(precision, device):
-                pred = model(img0, img1, output="s8", padding=padding)[-1]
+            pred = backend.pair(img0, img1, output="s8", padding=padding)[-1]
             if max_flow is not None:
                 valid = valid * (torch.linalg.vector_norm(flow, dim=1) < max_flow)
             flow, valid, occ = downsample_flow_s8(flow, valid, min_valid_fraction=s8_min_valid, occlusion=occ)
@@ -214,17 +207,8 @@ def evaluate(model: NeuFlow | FlowFn, dataset: Sequence, *, padding: str = "sint
 
 # ---------------------------------------------------------------- datasets by name
 
-#: Evaluation protocol of each dataset name: the split evaluated and the padding / max-flow rule (spec 8).
-PROTOCOLS: dict[str, dict[str, Any]] = {
-    "chairs": {"split": "val", "padding": "sintel", "max_flow": None},
-    "things": {"split": "test", "padding": "sintel", "max_flow": 400.0},
-    "sintel": {"split": "train", "padding": "sintel", "max_flow": None},
-    "kitti": {"split": "train", "padding": "kitti", "max_flow": None},
-    "hd1k": {"split": None, "padding": "kitti", "max_flow": None},
-    "folder": {"split": None, "padding": "sintel", "max_flow": None},
-    "motorcycle": {"split": None, "padding": "sintel", "max_flow": None},
-    "synthetic": {"split": "val", "padding": "sintel", "max_flow": None},
-}
+#: Evaluation protocol of each dataset name (spec 8): the registry's, re-exported.
+PROTOCOLS = _registry.PROTOCOLS
 
 
 class WithOcclusion(Dataset):
@@ -247,37 +231,23 @@ class WithOcclusion(Dataset):
         return img0, img1, flow, torch.from_numpy(s["valid"]).float(), torch.from_numpy(s["occlusion"]).float()
 
 
-def build_dataset(name: str, root: str | Path | None = None, *, split: str | None = None, pass_name: str = "clean",
-                  kitti_flow: str = "flow_occ", scale: float = 1.0, count: int = 64,
+def build_dataset(name: str, root: str | Path | None = None, *, split: str | None = None,
+                  pass_name: str | None = None, kitti_flow: str = "flow_occ", scale: float = 1.0, count: int = 64,
                   size: tuple[int, int] = (384, 512), seed: int = 0) -> Dataset:
-    """The evaluation dataset called ``name`` (a key of :data:`PROTOCOLS`).
+    """The evaluation dataset called ``name``: :func:`neuflow.data.registry.build` with its protocol's split.
 
     Args:
         name: chairs, things, sintel, kitti, hd1k, folder (need ``root``), motorcycle or synthetic.
-        root: the dataset's folder (see the classes in :mod:`neuflow.data.datasets`).
+        root: the dataset's folder, or a folder holding it (``root/Sintel``, torchvision's
+            ``root/KittiFlow``...; see :func:`neuflow.data.registry.resolve_root`).
         split: override the protocol's split.
-        pass_name: "clean" or "final" (Things, Sintel).
+        pass_name: "clean" (default), "final" or "both" (Things, Sintel).
         kitti_flow: "flow_occ" (all pixels) or "flow_noc" (non-occluded) for KITTI.
         scale: Motorcycle resize factor.
         count, size, seed: the synthetic split's number of pairs, (H, W) and seed; its samples
             carry occlusion masks, so the noc/occ splits are reported.
     """
-    if name not in PROTOCOLS:
-        raise InputError(f"unknown dataset {name!r}; expected one of {', '.join(PROTOCOLS)}")
-    split = split or PROTOCOLS[name]["split"]
-    if name == "motorcycle":
-        from .data.motorcycle import Motorcycle
-        return Motorcycle(scale=scale)
-    if name == "synthetic":
-        from .data.synthetic import SyntheticFlowDataset
-        return WithOcclusion(SyntheticFlowDataset(count, size=size, seed=seed, split=split))
-    if root is None:
-        raise InputError(f"dataset {name!r} needs --root, the folder holding it")
-    from .data import datasets as d
-    if name in ("things", "sintel"):
-        return d.DATASETS[name](root, split, pass_name)
-    if name == "kitti":
-        return d.KittiFlow(root, split, flow_type=kitti_flow)
-    if name == "chairs":
-        return d.FlyingChairs(root, split)
-    return d.DATASETS[name](root)
+    info = _registry.dataset_info(name)
+    dataset = _registry.build(name, root, split or info.protocol.split, pass_name, kitti_flow=kitti_flow,
+                              scale=scale, count=count, size=size, seed=seed)
+    return WithOcclusion(dataset) if info.occlusion else dataset

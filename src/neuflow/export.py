@@ -1,32 +1,42 @@
-"""ONNX export that proves itself, and an ONNX Runtime model that ``neuflow infer`` can run.
+"""ONNX export that proves itself. The file runs with ONNX Runtime through
+:class:`neuflow.backends.onnx.OnnxFlowModel` (also importable from here), e.g. in ``neuflow infer``.
 
 The exported graph has inputs ``img0``, ``img1`` (float32 ``[B, 3, H, W]``, RGB 0..255) and one
 output ``flow`` (float32 ``[B, 2, H, W]``, pixels). ``onnx`` and ``onnxruntime`` are optional
 (``pip install 'neuflow[onnx]'``).
 
-What does and does not export (torch 2.13, TorchScript-based exporter, opset 17):
+The graph is captured by ``torch.export`` and translated by onnxscript
+(``torch.onnx.export(..., dynamo=True)``, torch's current exporter, opset 18; ``pip install
+onnxscript``, part of ``neuflow[onnx]``). The TorchScript exporter (``dynamo=False``, deprecated by
+torch) is only the fallback: when onnxscript is missing, when ``torch.export`` fails, or for an
+opset below 18; it announces itself with a warning, and its file passes the same checks.
+
+What does and does not export (torch 2.13):
 
 * ``F.scaled_dot_product_attention`` (as MatMul/Softmax) and ``F.grid_sample`` (ONNX
   ``GridSample``, opset >= 16) export.
 * The fast tiled :func:`neuflow.models.refine.local_correlation` uses strided views
   (``Tensor.unfold``, ``as_strided``) that ONNX lacks, so during export it switches to
-  :func:`~neuflow.models.refine.local_correlation_gather`: the same tiled matrix products with the
   windows cut by slices and the diagonals taken by a gather (the same numbers).
-* The padding to a multiple of 16 is computed from Python integers (``Padding.for_size``) and is
-  therefore frozen into the graph at the traced size. So a static export is exact for its size,
-  and a dynamic export is traced at a multiple of 16 and valid for inputs whose sides are
-  multiples of 16; :class:`OnnxFlowModel` pads other sizes on the host with the same replicate
-  padding and crops the flow, so any size >= 32 works. (The
-torch.export-based exporter, torch's default, needs the ``onnxscript`` package and is not used.)
+* The model's finiteness check of its inputs reads values, so it is skipped while the network is
+  traced (:func:`neuflow._checks.is_tracing`); the shape checks become guards.
+* The model's own padding to a multiple of 16 is computed from the input's size
+  (``Padding.for_size``) and is therefore frozen into a static graph: a static export is exact for
+  its size. A dynamic export pads in the graph from the input's symbolic shape (the same
+  replicate padding, by index arithmetic, with the padded size written as ``16 * ceil(H / 16)``
+  so that ``torch.export`` knows it is a multiple of 16 for every H and keeps H and W symbolic),
+  and crops back by gathering rows and columns; it is traced at batch 2 (``torch.export`` would
+  fix a batch of 1). The ``.onnx`` file takes any batch and any size >= 32 in plain ONNX Runtime;
+  :class:`OnnxFlowModel` also pads on the host, which keeps older files working.
 """
 
 from __future__ import annotations
 
-import io
 import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -35,12 +45,18 @@ import torch.nn as nn
 from torch import Tensor
 
 from ._fileio import atomic_path
-from .errors import ExportError, FileFormatError, InputError, MissingFileError
-from .models import NeuFlow, Padding
+from .backends.onnx import OnnxFlowModel, import_onnx
+from .backends.tracing import cpu_copy, has_onnxscript, onnx_export, onnx_export_dynamo
+from .data.motorcycle import demo_pair
+from .errors import ExportError, InputError, MissingDependencyError
+from .models import NeuFlow
+from .options import ONNX_EXPORTERS, PADDINGS, OnnxExporter, check_choice
 
 #: Largest accepted difference between ONNX Runtime and PyTorch, in pixels of flow.
 TOLERANCE_PX = 1e-3
 _DIVISOR = 16
+#: Lowest opset of the torch.export-based exporter (its translation targets opset 18).
+DYNAMO_MIN_OPSET = 18
 
 
 @dataclass(frozen=True)
@@ -51,32 +67,50 @@ class ExportReport:
         path: the ONNX file.
         sizes: the ``(H, W)`` sizes compared between ONNX Runtime and PyTorch.
         max_abs_diff: largest ``|flow_onnx - flow_torch|`` in pixels over those sizes (None if not checked).
+        exporter: the exporter that wrote the file, ``"dynamo"`` (torch.export) or ``"torchscript"``.
     """
 
     path: Path
     sizes: tuple[tuple[int, int], ...]
     max_abs_diff: float | None
+    exporter: str = "dynamo"
 
 
 class _FlowOnly(nn.Module):
-    """``(img0, img1) -> flow [B, 2, H, W]``: the finest flow only, fixed padding mode."""
+    """``(img0, img1) -> flow [B, 2, H, W]``: the finest flow only, fixed padding mode.
 
-    def __init__(self, model: NeuFlow, padding: str) -> None:
+    With ``dynamic`` the padding to a multiple of 16 is computed from the input's traced shape
+    (:func:`_pad_traceable`), so the exported graph takes any size, not only multiples of 16.
+    """
+
+    def __init__(self, model: NeuFlow, padding: str, dynamic: bool = False) -> None:
         super().__init__()
-        self.model, self.padding = model, padding
+        self.model, self.padding, self.dynamic = model, padding, dynamic
 
     def forward(self, img0: Tensor, img1: Tensor) -> Tensor:
-        return self.model(img0, img1, padding=self.padding)[-1]
+        if not self.dynamic:
+            return self.model(img0, img1, padding=self.padding)[-1]
+        h, w = img0.shape[-2], img0.shape[-1]
+        x, top, left = _pad_traceable(torch.cat([img0, img1]), self.padding)  # [2B, 3, H', W'], H' % 16 == 0
+        b = img0.shape[0]
+        flow = self.model(x[:b], x[b:], padding=self.padding)[-1]  # the model itself pads nothing now
+        # crop by gathering rows and columns: a slice's view makes torch.export guard on H == H' (one size)
+        rows, cols = torch.arange(h) + top, torch.arange(w) + left
+        return flow.index_select(2, rows).index_select(3, cols)  # [B, 2, H, W]
 
 
-def _import_onnx():
-    try:
-        import onnx
-        import onnxruntime
-    except ImportError as exc:
-        raise MissingFileError(f"ONNX export and ONNX Runtime inference need the onnx and onnxruntime packages "
-                               f"({exc.name} is missing); install them with: pip install 'neuflow[onnx]'") from exc
-    return onnx, onnxruntime
+def _pad_traceable(x: Tensor, mode: str) -> tuple[Tensor, Any, Any]:
+    """Replicate-pad ``[N, C, H, W]`` to multiples of 16 as :class:`Padding` does, with index
+    arithmetic that the ONNX tracer records on the symbolic H, W; returns ``(padded, top, left)``."""
+    h, w = x.shape[-2], x.shape[-1]
+    # H' = 16 * ceil(H / 16), written as a product so that torch.export's symbolic shapes know H' % 16 == 0
+    # for every H: the model's own padding is then zero for all sizes, not only for the traced one
+    hp, wp = (h + _DIVISOR - 1) // _DIVISOR * _DIVISOR, (w + _DIVISOR - 1) // _DIVISOR * _DIVISOR
+    top = (hp - h) // 2 if mode == "sintel" else (hp - h) * 0  # kitti: all height padding at the bottom
+    left = (wp - w) // 2
+    rows = (torch.arange(hp) - top).clamp(0, h - 1)  # [H'] source row of each padded row
+    cols = (torch.arange(wp) - left).clamp(0, w - 1)  # [W']
+    return x.index_select(2, rows).index_select(3, cols), top, left
 
 
 def _round_up(n: int) -> int:
@@ -85,15 +119,45 @@ def _round_up(n: int) -> int:
 
 def _real_pair(height: int, width: int) -> tuple[Tensor, Tensor]:
     """The bundled Motorcycle pair resized to ``height x width``, as ``[1, 3, H, W]`` float 0..255."""
-    from .infer import demo_pair
-
     img0, img1, _, _ = demo_pair()
     return tuple(torch.from_numpy(cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA)).permute(2, 0, 1)
                  .unsqueeze(0).float() for img in (img0, img1))
 
 
+def _write_graph(net: nn.Module, path: Path, trace_size: tuple[int, int], *, dynamic: bool, opset: int,
+                 exporter: str) -> str:
+    """Write ``net`` as ONNX to ``path`` with torch.export (falling back to TorchScript for ``"auto"``);
+    returns the exporter used."""
+    names = dict(input_names=["img0", "img1"], output_names=["flow"], opset=opset)
+    if exporter != "torchscript":
+        why = ("onnxscript is not installed (pip install onnxscript, or 'neuflow[onnx]')" if not has_onnxscript()
+               else f"opset {opset} is below {DYNAMO_MIN_OPSET}" if opset < DYNAMO_MIN_OPSET else None)
+        if why is None:
+            # batch 2 for a dynamic graph: torch.export fixes a traced size of 1
+            example = tuple(torch.zeros(2 if dynamic else 1, 3, *trace_size) for _ in range(2))
+            dims = {0: torch.export.Dim("batch"), 2: torch.export.Dim("height", min=32),
+                    3: torch.export.Dim("width", min=32)}
+            try:
+                onnx_export_dynamo(net, example, path, **names, dynamic_shapes=(dims, dims) if dynamic else None)
+                return "dynamo"
+            except Exception as exc:  # torch.export / onnxscript failures have no common type
+                first = (str(exc).strip().splitlines() or [""])[0][:300]
+                why = f"torch.export could not export the model ({type(exc).__name__}: {first})"
+                if exporter == "dynamo":
+                    raise ExportError(f"{why}; try exporter='torchscript' (--exporter torchscript)") from exc
+        if exporter == "dynamo":
+            raise (MissingDependencyError if not has_onnxscript() else InputError)(
+                f"the torch.export-based exporter cannot run: {why}")
+        warnings.warn(f"exporting with torch's deprecated TorchScript ONNX exporter: {why}", stacklevel=3)
+    example = tuple(torch.zeros(1, 3, *trace_size) for _ in range(2))
+    axes = {name: {0: "batch", 2: "height", 3: "width"} for name in ("img0", "img1", "flow")}
+    onnx_export(net, example, path, **names, dynamic_axes=axes if dynamic else None)
+    return "torchscript"
+
+
 def export_onnx(model: NeuFlow, path: str | os.PathLike, *, height: int, width: int, dynamic: bool = False,
-                opset: int = 17, padding: str = "sintel", check: bool = True) -> ExportReport:
+                opset: int = 18, padding: str = "sintel", check: bool = True,
+                exporter: OnnxExporter = "auto") -> ExportReport:
     """Export ``model`` to ONNX, check the file and compare ONNX Runtime with PyTorch.
 
     Args:
@@ -102,11 +166,16 @@ def export_onnx(model: NeuFlow, path: str | os.PathLike, *, height: int, width: 
         height, width: input size of a static export; for ``dynamic`` the size the parity check
             runs at (the graph is traced at the next multiple of 16).
         dynamic: export with symbolic batch, height and width (see the module docstring).
-        opset: ONNX opset, at least 16 (``GridSample``).
+        opset: ONNX opset, at least 16 (``GridSample``); the torch.export-based exporter needs 18
+            (the default), so a lower opset is written by the TorchScript exporter.
         padding: ``"sintel"`` or ``"kitti"`` padding, frozen into the file.
         check: run ``onnx.checker`` and compare ONNX Runtime with PyTorch on the bundled real pair
-            (and, for ``dynamic``, at two more sizes); raise :class:`ExportError` if any flow
+            (and, for ``dynamic``, at more sizes, always one that is not a multiple of 16, run by
+            the bare ONNX Runtime session); raise :class:`ExportError` if any flow
             differs by more than 1e-3 px.
+        exporter: ``"auto"`` (torch.export, ``dynamo=True``; the deprecated TorchScript exporter,
+            with a warning, only when onnxscript is missing, the opset is below 18 or torch.export
+            fails), ``"dynamo"`` (torch.export or an error) or ``"torchscript"``.
 
     Returns:
         an :class:`ExportReport`.
@@ -116,132 +185,51 @@ def export_onnx(model: NeuFlow, path: str | os.PathLike, *, height: int, width: 
         >>> report.max_abs_diff < 1e-3  # doctest: +SKIP
         True
     """
-    onnx, _ = _import_onnx()
+    onnx, _ = import_onnx()
     if not isinstance(model, NeuFlow):
         raise InputError(f"model must be a neuflow.NeuFlow, got {type(model).__name__}")
     if opset < 16:
         raise InputError(f"opset must be >= 16 (grid_sample needs ONNX GridSample), got {opset}")
-    if padding not in ("sintel", "kitti"):
-        raise InputError(f"padding must be 'sintel' or 'kitti', got {padding!r}")
+    check_choice("padding", padding, PADDINGS)
+    check_choice("exporter", exporter, ONNX_EXPORTERS)
     if min(height, width) < 32:
         raise InputError(f"height and width must be at least 32, got {height}x{width}")
     path = Path(path)
     if path.suffix.lower() != ".onnx":
         raise InputError(f"the output file must end in .onnx, got {path}")
-    net = _FlowOnly(cpu_copy(model), padding).eval()
+    net = _FlowOnly(cpu_copy(model), padding, dynamic).eval()
     trace_size = (_round_up(height), _round_up(width)) if dynamic else (height, width)
-    example = tuple(torch.zeros(1, 3, *trace_size) for _ in range(2))
-    axes = {name: {0: "batch", 2: "height", 3: "width"} for name in ("img0", "img1", "flow")}
     with atomic_path(path) as tmp:
-        onnx_export(net, example, tmp, input_names=["img0", "img1"], output_names=["flow"], opset=opset,
-                    dynamic_axes=axes if dynamic else None)
+        used = _write_graph(net, tmp, trace_size, dynamic=dynamic, opset=opset, exporter=exporter)
         proto = onnx.load(str(tmp))
-        for key, value in (("neuflow_padding", padding), ("neuflow_dynamic", str(int(dynamic)))):
+        for key, value in (("neuflow_padding", padding), ("neuflow_dynamic", str(int(dynamic))),
+                           ("neuflow_exporter", used)):
             entry = proto.metadata_props.add()
             entry.key, entry.value = key, value
         onnx.save(proto, str(tmp))
         if not check:
-            return ExportReport(path, (), None)
+            return ExportReport(path, (), None, used)
         onnx.checker.check_model(str(tmp))
         sizes = [(height, width)]
         if dynamic:
             sizes += [trace_size, (trace_size[0] + 16, trace_size[1] + 32)]
+            if (height, width) == trace_size:  # always one size that is not a multiple of 16 (in-graph padding)
+                sizes.append((trace_size[0] + 8, trace_size[1] + 4))
         worst = max(_parity(net, OnnxFlowModel(tmp), size) for size in dict.fromkeys(sizes))
         if not worst <= TOLERANCE_PX:
             raise ExportError(f"ONNX Runtime and PyTorch differ by up to {worst:.2e} px (tolerance {TOLERANCE_PX} px) "
                               f"at sizes {sizes}; {path} was not written")
-    return ExportReport(path, tuple(dict.fromkeys(sizes)), worst)
-
-
-def onnx_export(module: nn.Module, example: tuple[Tensor, ...], path: str | os.PathLike | io.BytesIO, *,
-                input_names: list[str],
-                output_names: list[str] | None, opset: int = 17, dynamic_axes: dict | None = None) -> None:
-    """``torch.onnx.export`` (TorchScript exporter) with the warnings that this model triggers silenced."""
-    with warnings.catch_warnings():
-        # Known and accounted for (module docstring): the shape checks and the padding become
-        # constants of the trace; the legacy exporter announces its deprecation.
-        warnings.simplefilter("ignore", torch.jit.TracerWarning)
-        warnings.simplefilter("ignore", DeprecationWarning)
-        warnings.simplefilter("ignore", FutureWarning)
-        warnings.filterwarnings("ignore", message="Constant folding - Only steps=1")  # a Slice left unfolded
-        target = path if hasattr(path, "write") else str(path)  # a file object (io.BytesIO) or a path
-        torch.onnx.export(module, example, target, input_names=input_names, output_names=output_names,
-                          opset_version=opset, dynamo=False, dynamic_axes=dynamic_axes)
-
-
-def cpu_copy(model: NeuFlow) -> NeuFlow:
-    """A float32 CPU copy of ``model`` in eval mode."""
-    copy = NeuFlow(**model.config)
-    copy.load_state_dict({k: v.detach().float().cpu() for k, v in model.state_dict().items()})
-    return copy.eval()
+    return ExportReport(path, tuple(dict.fromkeys(sizes)), worst, used)
 
 
 def _parity(net: nn.Module, onnx_model: "OnnxFlowModel", size: tuple[int, int]) -> float:
     img0, img1 = _real_pair(*size)
     with torch.inference_mode():
-        ref = net(img0, img1)
-    return float((onnx_model(img0, img1) - ref).abs().max())
+        ref = net.model(img0, img1, padding=net.padding)[-1]  # the plain network, its own padding
+    # the bare session, without OnnxFlowModel's host padding: the file must stand on its own
+    out = onnx_model.session.run(["flow"], {"img0": img0.numpy(), "img1": img1.numpy()})[0]
+    return float(np.abs(out - ref.numpy()).max())
 
 
-class OnnxFlowModel:
-    """An exported NeuFlow run by ONNX Runtime; called like the network: ``model(img0, img1) -> flow``.
-
-    Args:
-        path: a file written by :func:`export_onnx`.
-        providers: ONNX Runtime execution providers (default: all available).
-
-    Shape:
-        img0, img1: float ``[B, 3, H, W]`` RGB 0..255 tensors -> flow ``[B, 2, H, W]`` (CPU tensor).
-        A static export needs exactly its ``input_size``; a dynamic one takes any size >= 32.
-
-    Example:
-        >>> model = OnnxFlowModel("flow.onnx")  # doctest: +SKIP
-        >>> flow = estimate_flow(img0, img1, model=model)  # doctest: +SKIP
-    """
-
-    def __init__(self, path: str | os.PathLike, *, providers: list[str] | None = None) -> None:
-        _, ort = _import_onnx()
-        self.path = Path(path)
-        if not self.path.is_file():
-            raise MissingFileError(f"ONNX file not found: {self.path}")
-        try:
-            self.session = ort.InferenceSession(str(self.path), providers=providers or ort.get_available_providers())
-        except Exception as exc:  # onnxruntime raises its own (unexported) exception types
-            raise FileFormatError(f"{self.path} is not a loadable ONNX model: {str(exc).strip()[:300]}") from exc
-        inputs = {i.name: i for i in self.session.get_inputs()}
-        outputs = self.session.get_outputs()
-        shapes = {n: i.shape for n, i in inputs.items()}
-        ok = (set(inputs) == {"img0", "img1"} and len(outputs) == 1 and outputs[0].name == "flow"
-              and all(len(s) == 4 and s[1] == 3 and inputs[n].type == "tensor(float)" for n, s in shapes.items())
-              and len(outputs[0].shape) == 4 and not (isinstance(outputs[0].shape[1], int)
-                                                      and outputs[0].shape[1] != 2)
-              and shapes["img0"] == shapes["img1"])
-        if not ok:
-            got = ", ".join(f"{n} {list(i.shape)} {i.type}" for n, i in inputs.items())
-            out = ", ".join(f"{o.name} {list(o.shape)}" for o in outputs)
-            raise FileFormatError(f"{self.path} is not a NeuFlow export: expected inputs img0, img1 float [B, 3, H, W] "
-                                  f"and output flow [B, 2, H, W]; got inputs {got} and outputs {out}")
-        dims = shapes["img0"]
-        self.batch = dims[0] if isinstance(dims[0], int) else None
-        static = all(isinstance(d, int) for d in dims[2:])
-        #: ``(H, W)`` of a static export, None for a dynamic one.
-        self.input_size = (dims[2], dims[3]) if static else None
-        meta = self.session.get_modelmeta().custom_metadata_map
-        self.padding = meta.get("neuflow_padding", "sintel")
-
-    def __call__(self, img0: Tensor, img1: Tensor) -> Tensor:
-        b, _, h, w = img0.shape
-        if self.input_size is not None and (h, w) != self.input_size:
-            raise InputError(f"{self.path} was exported for {self.input_size[0]}x{self.input_size[1]} inputs (H x W), "
-                             f"got {h}x{w}; resize the images (max_side/scale, --max-side/--scale) or export "
-                             "with --dynamic")
-        # a static export pads inside its graph; a dynamic one only takes multiples of 16
-        pad = Padding(0, 0, 0, 0) if self.input_size is not None else Padding.for_size(h, w, mode=self.padding)
-        x0 = pad.pad(img0.detach().float().cpu()).numpy()
-        x1 = pad.pad(img1.detach().float().cpu()).numpy()
-        step = b if self.batch is None else self.batch
-        if b % step:
-            raise InputError(f"{self.path} takes batches of {self.batch}, got {b} images")
-        flows = [self.session.run(["flow"], {"img0": x0[i:i + step], "img1": x1[i:i + step]})[0]
-                 for i in range(0, b, step)]
-        return pad.crop(torch.from_numpy(np.concatenate(flows)))
+__all__ = ["DYNAMO_MIN_OPSET", "ExportReport", "OnnxFlowModel", "TOLERANCE_PX", "cpu_copy", "export_onnx",
+           "onnx_export", "onnx_export_dynamo"]

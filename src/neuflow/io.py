@@ -21,9 +21,13 @@ when a file has no validity information and every pixel is known.
 Every reader raises :class:`~neuflow.errors.MissingFileError` for a missing file and
 :class:`~neuflow.errors.FileFormatError` (naming the file and the problem) for a
 corrupt, truncated or foreign one, and checks what a header claims before allocating:
-flows at most :data:`MAX_PIXELS` and exactly the file's length; PNG, JPEG, BMP and PPM
-images at most :data:`MAX_IMAGE_PIXELS`, and no less data than the header implies
-(for PNG: raw size / 1032, deflate's largest ratio). Every writer is atomic.
+flows at most :data:`MAX_PIXELS` and exactly the file's length; images at most
+:data:`MAX_IMAGE_PIXELS` (100 MP; the ``NEUFLOW_MAX_PIXELS`` environment variable overrides it),
+as the decoder's own header query (Pillow's lazy open, which reads only the header) reports the
+size, and for PNG, JPEG, BMP and PPM no less data than the header implies (for PNG: raw size /
+1032, deflate's largest ratio). A format Pillow cannot identify is decoded only while OpenCV's
+own limit (``OPENCV_IO_MAX_IMAGE_PIXELS``, set by ``import neuflow``) is known to be no larger.
+:func:`read_image` applies the EXIF orientation, as image viewers do. Every writer is atomic.
 """
 
 from __future__ import annotations
@@ -31,14 +35,15 @@ from __future__ import annotations
 import ast
 import io
 import os
-import re
 import struct
 from pathlib import Path
 
 import cv2
 import numpy as np
-
+from . import _limits
 from ._fileio import atomic_write_bytes
+from ._imageheader import apply_orientation, check_header
+from ._layout import flow_hwc, mask_hw
 from .errors import FileFormatError, InputError, MissingFileError
 
 __all__ = [
@@ -54,8 +59,8 @@ FLOW_EXTENSIONS = (".flo", ".pfm", ".png", ".npy")
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".bmp", ".tif", ".tiff", ".webp")
 #: Largest flow a .flo/.pfm/.npy header may announce (H*W) before any array is allocated.
 MAX_PIXELS = 1 << 28
-#: Largest image (H*W) a PNG/JPEG/BMP/PPM header may announce before it is decoded (8K video is 2^25).
-MAX_IMAGE_PIXELS = 1 << 26
+#: Default largest image (W*H) decoded (100 MP; 8K video is 33 MP); ``NEUFLOW_MAX_PIXELS`` overrides it.
+MAX_IMAGE_PIXELS = _limits.MAX_IMAGE_PIXELS
 
 FLO_MAGIC = 202021.25
 _UNKNOWN_WRITE = 1e10   # Middlebury UNKNOWN_FLOW
@@ -210,57 +215,14 @@ def write_pfm(path: PathLike, array: np.ndarray, *, little_endian: bool = True) 
 
 
 # ----------------------------------------------------------------------------- image decoding
-def _be(buf: bytes, at: int, n: int) -> int:
-    return int.from_bytes(buf[at:at + n], "big")
-
-
-def _image_header(buf: bytes) -> tuple[int, int, int] | None:
-    """``(width, height, bytes the header implies at least)`` of a PNG, JPEG, BMP or PPM, else None."""
-    if buf[:8] == b"\x89PNG\r\n\x1a\n" and buf[12:16] == b"IHDR" and len(buf) >= 26:
-        w, h, depth, color = _be(buf, 16, 4), _be(buf, 20, 4), buf[24], buf[25]
-        samples = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}.get(color, 4)
-        # deflate expands at most 1032:1, so a complete PNG holds at least raw/1032 bytes
-        return w, h, h * ((w * samples * depth + 7) // 8 + 1) // 1032
-    if buf[:2] == b"\xff\xd8":
-        i = 2
-        while i + 9 < len(buf) and buf[i] == 0xFF:
-            marker = buf[i + 1]
-            if marker == 0xFF or marker == 0x01 or 0xD0 <= marker <= 0xD8:
-                i += 1 if marker == 0xFF else 2
-            elif 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):  # start of frame
-                return _be(buf, i + 7, 2), _be(buf, i + 5, 2), 0
-            elif marker == 0xDA:  # start of scan before any frame header
-                return None
-            else:
-                i += 2 + _be(buf, i + 2, 2)
-        return None
-    if buf[:2] == b"BM" and len(buf) >= 34:
-        offset, w, h = (int.from_bytes(buf[a:a + 4], "little", signed=True) for a in (10, 18, 22))
-        bits, compression = int.from_bytes(buf[28:30], "little"), int.from_bytes(buf[30:34], "little")
-        stride = (abs(w) * bits + 31) // 32 * 4
-        return abs(w), abs(h), (offset + stride * abs(h) if compression == 0 else 0)
-    m = re.match(rb"P([1-6])(?:\s|#[^\n]*\n)+(\d{1,12})(?:\s|#[^\n]*\n)+(\d{1,12})", buf[:4096])
-    if m:
-        w, h, kind = int(m.group(2)), int(m.group(3)), m.group(1)
-        return w, h, (w * h * (3 if kind == b"6" else 1) if kind in (b"5", b"6") else 0)
-    return None
-
-
-def _decode(path: Path, flags: int) -> np.ndarray:
-    """Decode an image file with OpenCV, after checking what its header claims."""
+def _decode(path: Path, flags: int) -> tuple[np.ndarray, int]:
+    """Decode an image file with OpenCV after checking what its header claims; returns
+    ``(array, EXIF orientation)`` (the orientation is not applied)."""
     try:
         buf = np.fromfile(path, dtype=np.uint8)
     except OSError as exc:
         raise MissingFileError(f"{path}: cannot read: {exc.strerror or exc}") from exc
-    header = _image_header(buf[:65536].tobytes())
-    if header is not None:
-        width, height, min_bytes = header
-        if width * height > MAX_IMAGE_PIXELS:
-            raise FileFormatError(f"{path}: image header claims {width}x{height} (W x H) = {width * height} pixels, "
-                                  f"more than the limit of {MAX_IMAGE_PIXELS}")
-        if buf.size < min_bytes:
-            raise FileFormatError(f"{path}: truncated or corrupt image: its header claims {width}x{height} (W x H), "
-                                  f"which needs at least {min_bytes} bytes, but the file has {buf.size}")
+    orientation = check_header(path, buf) if buf.size else 1
     try:
         image = cv2.imdecode(buf, flags) if buf.size else None
     except cv2.error as exc:
@@ -268,7 +230,7 @@ def _decode(path: Path, flags: int) -> np.ndarray:
     if image is None:
         raise FileFormatError(f"{path}: cannot decode as an image ({buf.size} bytes): corrupt, truncated "
                               "or not an image format OpenCV reads")
-    return image
+    return image, orientation
 
 
 # ----------------------------------------------------------------------------- KITTI png
@@ -279,7 +241,7 @@ def read_kitti_flow(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
         ``(flow float32 [H, W, 2], valid bool [H, W])`` with ``flow = (value - 2**15) / 64``.
     """
     path = _existing(path)
-    raw = _decode(path, cv2.IMREAD_UNCHANGED)
+    raw, _ = _decode(path, cv2.IMREAD_UNCHANGED)  # flow data: the EXIF orientation is not applied
     if raw.dtype != np.uint16:
         raise FileFormatError(f"{path}: not a KITTI flow PNG: pixels are {raw.dtype}, expected 16-bit (uint16)")
     if raw.ndim != 3 or raw.shape[2] != 3:
@@ -394,14 +356,16 @@ def read_flow(path: PathLike) -> tuple[np.ndarray, np.ndarray | None]:
 def write_flow(path: PathLike, flow: np.ndarray, valid: np.ndarray | None = None) -> None:
     """Write ``flow [H, W, 2]`` (and optional ``valid [H, W]``), the format chosen by extension.
 
-    ``.png`` stores ``valid`` in its third channel; ``.flo``, ``.pfm`` and ``.npy`` store
-    invalid pixels as the unknown value 1e10. The file appears complete or not at all.
+    ``flow`` may also be a tensor ``[2, H, W]`` or ``[1, 2, H, W]`` (torchvision/ptlflow layout,
+    any device) and ``valid`` a tensor ``[H, W]`` / ``[1, H, W]``. ``.png`` stores ``valid`` in
+    its third channel; ``.flo``, ``.pfm`` and ``.npy`` store invalid pixels as the unknown value
+    1e10. The file appears complete or not at all.
     """
     path = Path(path)
     ext = path.suffix.lower()
     if ext not in FLOW_EXTENSIONS:
         raise InputError(f"{path}: unknown flow file extension {ext!r}, expected one of {FLOW_EXTENSIONS}")
-    flow, valid = _check_flow(flow, valid)
+    flow, valid = _check_flow(flow_hwc(flow), mask_hw(valid))
     if ext == ".png":
         write_kitti_flow(path, flow, valid)
     elif ext == ".flo":
@@ -417,24 +381,30 @@ def write_flow(path: PathLike, flow: np.ndarray, valid: np.ndarray | None = None
 def read_image(path: PathLike) -> np.ndarray:
     """Read an image as RGB uint8 ``[H, W, 3]``.
 
-    Grayscale images are repeated to three channels, alpha is dropped, and 16-bit
-    images are scaled to 8 bits (``round(v / 257)``).
+    Grayscale images are repeated to three channels, alpha is dropped, 16-bit images are
+    scaled to 8 bits (``round(v / 257)``), and the EXIF orientation is applied, as viewers and
+    ``cv2.imread`` do (a photo stored 64x96 with orientation 6 comes back 96x64).
+
+    Raises:
+        FileFormatError: corrupt or foreign file, or a header that claims more than
+            :data:`MAX_IMAGE_PIXELS` (``NEUFLOW_MAX_PIXELS``), refused before decoding.
     """
     path = _existing(path)
-    image = _decode(path, cv2.IMREAD_UNCHANGED)
+    image, orientation = _decode(path, cv2.IMREAD_UNCHANGED)
     if image.dtype == np.uint16:
         image = cv2.convertScaleAbs(image, alpha=1 / 257)  # round(v / 257), no float copy
     elif image.dtype != np.uint8:
         raise FileFormatError(f"{path}: unsupported image pixel type {image.dtype}, expected 8- or 16-bit integers")
-    if image.ndim == 2:
-        return np.ascontiguousarray(np.repeat(image[:, :, None], 3, axis=2))
-    if image.shape[2] == 1:
-        return np.ascontiguousarray(np.repeat(image, 3, axis=2))
-    if image.shape[2] == 4:
-        return cv2.cvtColor(image, cv2.COLOR_BGRA2RGB)
-    if image.shape[2] == 3:
-        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-    raise FileFormatError(f"{path}: unsupported image with {image.shape[2]} channels, expected 1, 3 or 4")
+    if image.ndim == 2 or image.shape[2] == 1:
+        rgb = np.repeat(image.reshape(*image.shape[:2], 1), 3, axis=2)
+    elif image.shape[2] == 4:
+        rgb = cv2.cvtColor(image, cv2.COLOR_BGRA2RGB)
+    elif image.shape[2] == 3:
+        rgb = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    else:
+        raise FileFormatError(f"{path}: unsupported image with {image.shape[2]} channels, expected 1, 3 or 4")
+    del image
+    return apply_orientation(rgb, orientation)
 
 
 def write_image(path: PathLike, image: np.ndarray) -> None:

@@ -15,8 +15,19 @@ Metric names:
 * ``fl_all``: KITTI Fl-all, percentage of valid pixels whose EPE is above 3 px **and** above
   5 % of the true flow magnitude.
 
+Names that ptlflow and torchvision users look for are carried too (:data:`ALIAS_NAMES`):
+
+* ``px1``, ``px3``, ``px5``: **fraction** (0..1) of valid pixels whose EPE is **below** 1, 3, 5 px
+  (ptlflow's ``px1``..., torchvision's ``1px``...): accuracies, ``1 - outlier_Npx / 100`` except
+  for pixels exactly at the threshold.
+* ``f1`` (torchvision) and ``flall`` (ptlflow): the same number as ``fl_all``, in percent.
+
 With an occlusion mask, the same metrics are also reported on occluded (``occ_`` prefix) and
 non-occluded (``noc_`` prefix) valid pixels.
+
+Flows may be tensors ``[2, H, W]`` / ``[B, 2, H, W]`` (torchvision, ptlflow, the model's output) or
+NumPy arrays, channel-last ``[H, W, 2]`` / ``[B, H, W, 2]`` (what :func:`neuflow.estimate_flow`
+returns) or channel-first; a NumPy array whose last axis has size 2 is read as channel-last.
 """
 
 from __future__ import annotations
@@ -28,10 +39,13 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ._layout import flow_chw_tensor
 from .errors import InputError
 
 #: Metrics computed for each pixel set, in table order.
 METRIC_NAMES = ("epe", "outlier_1px", "outlier_3px", "outlier_5px", "fl_all")
+#: The same pixel sets under ptlflow/torchvision names (module docstring): accuracies and Fl-all.
+ALIAS_NAMES = ("px1", "px3", "px5", "f1", "flall")
 _THRESHOLDS = (1.0, 3.0, 5.0)
 
 
@@ -45,10 +59,10 @@ def _as_tensor(name: str, x: Any) -> Tensor:
 
 def _check(pred: Any, gt: Any, valid: Any, occlusion: Any = None) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
     """Validate shapes; returns (pred, gt) ``[..., 2, H, W]`` float64, valid/occlusion bool ``[..., H, W]``."""
-    pred, gt = _as_tensor("pred", pred), _as_tensor("gt", gt)
+    pred, gt = flow_chw_tensor(pred, "pred"), flow_chw_tensor(gt, "gt")
     if pred.dim() < 3 or pred.shape[-3] != 2:
-        raise InputError(f"pred must have shape [2, H, W] or [B, 2, H, W] (channel 0 = u, 1 = v), "
-                         f"got {list(pred.shape)}")
+        raise InputError(f"pred must have shape [2, H, W] or [B, 2, H, W] (channel 0 = u, 1 = v; NumPy also "
+                         f"[H, W, 2]), got {list(pred.shape)}")
     if gt.shape != pred.shape:
         raise InputError(f"gt must have the shape of pred {list(pred.shape)}, got {list(gt.shape)}")
     masks = []
@@ -68,23 +82,32 @@ def _check(pred: Any, gt: Any, valid: Any, occlusion: Any = None) -> tuple[Tenso
 
 
 def _counts(epe: Tensor, mag: Tensor, mask: Tensor) -> dict[str, float]:
-    """Sums over ``mask`` from which the metrics follow: pixels, EPE sum, outlier counts."""
+    """Sums over ``mask`` from which the metrics follow: pixels, EPE sum, outlier counts.
+
+    A non-finite prediction (NaN or inf) is an outlier by every threshold (NaN compares false, so
+    it would otherwise count as accurate), and makes the EPE sum non-finite: it is never 0.
+    """
     e, m = epe[mask], mag[mask]
-    out = {"n": float(e.numel()), "epe_sum": float(e.sum())}
+    bad = ~torch.isfinite(e)
+    out = {"n": float(e.numel()), "epe_sum": float(e.sum()), "nonfinite": float(bad.sum())}
     for t in _THRESHOLDS:
-        out[f"over_{t:g}"] = float((e > t).sum())
-    out["fl"] = float(((e > 3.0) & (e > 0.05 * m)).sum())
+        out[f"over_{t:g}"] = float(((e > t) | bad).sum())
+        out[f"under_{t:g}"] = float((e < t).sum())
+    out["fl"] = float((((e > 3.0) & (e > 0.05 * m)) | bad).sum())
     return out
 
 
 def _from_counts(c: dict[str, float]) -> dict[str, float]:
     n = c["n"]
     if n == 0:
-        return {name: math.nan for name in METRIC_NAMES}
+        return {name: math.nan for name in METRIC_NAMES + ALIAS_NAMES}
     out = {"epe": c["epe_sum"] / n}
     for t in _THRESHOLDS:
         out[f"outlier_{t:g}px"] = 100.0 * c[f"over_{t:g}"] / n
     out["fl_all"] = 100.0 * c["fl"] / n
+    for t in _THRESHOLDS:
+        out[f"px{t:g}"] = c[f"under_{t:g}"] / n
+    out["f1"] = out["flall"] = out["fl_all"]
     return out
 
 
@@ -108,16 +131,19 @@ def flow_metrics(pred: Tensor | np.ndarray, gt: Tensor | np.ndarray, valid: Tens
     """EPE, outlier rates and Fl-all of one prediction (pooled over its valid pixels).
 
     Args:
-        pred: predicted flow ``[2, H, W]`` or ``[B, 2, H, W]`` (channel 0 = u, 1 = v), pixels.
-        gt: true flow, same shape.
+        pred: predicted flow ``[2, H, W]`` or ``[B, 2, H, W]`` (channel 0 = u, 1 = v), pixels; a
+            NumPy array may also be ``[H, W, 2]`` / ``[B, H, W, 2]``.
+        gt: true flow, same layout rules (``pred`` and ``gt`` may differ in layout).
         valid: ``[H, W]`` / ``[B, H, W]`` mask, bool or float (> 0.5 = valid); None = all valid.
             Pixels with non-finite ground truth are never counted.
         occlusion: optional mask of the same shape (true = occluded); adds ``noc_*`` and ``occ_*``.
         max_flow: if given, only pixels with ``|gt| < max_flow`` count (FlyingThings3D uses 400).
 
     Returns:
-        ``{"epe", "outlier_1px", "outlier_3px", "outlier_5px", "fl_all", "n_pixels"}`` (outliers
-        and Fl-all in percent; NaN where no pixel is valid), plus the prefixed splits.
+        ``{"epe", "outlier_1px", "outlier_3px", "outlier_5px", "fl_all", "n_pixels", "n_nonfinite"}``
+        (outliers and Fl-all in percent; NaN where no pixel is valid; ``n_nonfinite`` counts valid
+        pixels whose prediction is NaN or inf: they are outliers, and the EPE is then NaN or inf), the :data:`ALIAS_NAMES` (``px1``..
+        fractions below the threshold, ``f1``/``flall`` = ``fl_all``), plus the prefixed splits.
 
     Example:
         >>> gt = torch.zeros(2, 2, 2)
@@ -130,6 +156,7 @@ def flow_metrics(pred: Tensor | np.ndarray, gt: Tensor | np.ndarray, valid: Tens
     for prefix, c in _split_counts(pred, gt, valid, occlusion, max_flow).items():
         out.update({prefix + k: v for k, v in _from_counts(c).items()})
         out[prefix + "n_pixels"] = c["n"]
+        out[prefix + "n_nonfinite"] = c["nonfinite"]
     return out
 
 
@@ -166,6 +193,7 @@ class MetricAccumulator:
                 total[k] += v
             image.update({prefix + k: v for k, v in _from_counts(c).items()})
             image[prefix + "n_pixels"] = c["n"]
+            image[prefix + "n_nonfinite"] = c["nonfinite"]
         self.per_image.append(image)
         return image
 
@@ -174,8 +202,10 @@ class MetricAccumulator:
         out: dict[str, float] = {}
         for prefix, c in self._totals.items():
             out.update({prefix + k: v for k, v in _from_counts(c).items()})
-            per = [m[prefix + "epe"] for m in self.per_image if not math.isnan(m.get(prefix + "epe", math.nan))]
+            # images without valid pixels are skipped; a non-finite image EPE makes the mean non-finite
+            per = [m[prefix + "epe"] for m in self.per_image if m.get(prefix + "n_pixels", 0) > 0]
             out[prefix + "epe_image_mean"] = sum(per) / len(per) if per else math.nan
             out[prefix + "n_pixels"] = c["n"]
+            out[prefix + "n_nonfinite"] = c["nonfinite"]
         out["n_images"] = float(len(self.per_image))
         return out

@@ -16,17 +16,14 @@ On every device the convolutions use the channels-last layout, which oneDNN (CPU
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import functools
-from typing import Literal
 
 import torch
 
 from .errors import InputError
-
-Precision = Literal["auto", "fp32", "bf16", "fp16"]
-PRECISIONS = ("auto", "fp32", "bf16", "fp16")
-_DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
+from .options import COMPUTE_PRECISIONS, DTYPES, PRECISIONS, ComputePrecision, Precision, check_choice
 
 
 @functools.lru_cache(maxsize=None)
@@ -42,13 +39,15 @@ def cpu_has_native_bf16() -> bool:
 
 def resolve_precision(precision: str, device: str | torch.device) -> str:
     """Turn ``"auto"`` into a concrete precision for ``device``; check the name."""
-    if precision not in PRECISIONS:
-        raise InputError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    check_choice("precision", precision, PRECISIONS)
     device = torch.device(device)
     if precision == "auto":
         if device.type == "cuda":
             return "fp16"
         return "bf16" if device.type == "cpu" and cpu_has_native_bf16() else "fp32"
+    if precision == "int8":
+        raise InputError("precision 'int8' runs on the OpenVINO backend (CPU, post-training quantization): "
+                         "pass backend='openvino' (--backend openvino), or use 'bf16' or 'fp32' with PyTorch")
     if precision == "fp16" and device.type == "cpu":
         raise InputError("precision 'fp16' needs a CUDA device; on CPU use 'bf16' or 'fp32'")
     return precision
@@ -77,7 +76,7 @@ def prepare_for_inference(model: torch.nn.Module, *, precision: Precision = "aut
         >>> fast = prepare_for_inference(NeuFlow(), precision="bf16", device="cpu")  # doctest: +SKIP
     """
     device = resolve_device(device)
-    dtype = _DTYPES[resolve_precision(precision, device)]
+    dtype = DTYPES[resolve_precision(precision, device)]
     fast = copy.deepcopy(model).eval().to(device=device, dtype=dtype)
     # the normalisation constants stay float32 buffers; _prepare casts them
     if channels_last:
@@ -85,3 +84,14 @@ def prepare_for_inference(model: torch.nn.Module, *, precision: Precision = "aut
     for p in fast.parameters():
         p.requires_grad_(False)
     return fast
+
+
+def autocast(precision: ComputePrecision, device: torch.device | str) -> contextlib.AbstractContextManager:
+    """Context for running an fp32 model in ``precision``: nothing for fp32, else ``torch.autocast``.
+
+    Used by evaluation, training and the ``eager`` benchmark backend (weights stay float32).
+    """
+    check_choice("precision", precision, COMPUTE_PRECISIONS)
+    if precision == "fp32":
+        return contextlib.nullcontext()
+    return torch.autocast(device_type=torch.device(device).type, dtype=DTYPES[precision])

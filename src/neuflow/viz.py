@@ -1,14 +1,17 @@
 """Flow visualisation: the Middlebury colour wheel (Baker et al. 2011), arrows, a legend, warping.
 
-NumPy and OpenCV only. Images are RGB ``uint8 [H, W, 3]``; flows are ``float [H, W, 2]`` in pixels
-with channel 0 = x (u, right) and channel 1 = y (v, down).
+NumPy and OpenCV. Images are RGB ``uint8 [H, W, 3]``; flows are ``float [H, W, 2]`` in pixels
+with channel 0 = x (u, right) and channel 1 = y (v, down); :func:`flow_to_color` also takes
+torch tensors ``[2, H, W]`` / ``[1, 2, H, W]``.
 """
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
+import torch
 
+from ._layout import flow_hwc
 from .errors import InputError
 
 # Hues per segment of the Middlebury wheel: red-yellow, yellow-green, green-cyan, cyan-blue,
@@ -44,7 +47,7 @@ def _check_flow(flow: object, name: str = "flow") -> np.ndarray:
     return flow.astype(np.float64, copy=False)
 
 
-def flow_to_color(flow: np.ndarray, *, max_radius: float | None = None) -> np.ndarray:
+def flow_to_color(flow: np.ndarray | torch.Tensor, *, max_radius: float | None = None) -> np.ndarray:
     """Colour-code a flow field with the Middlebury wheel.
 
     Direction sets the hue, magnitude the saturation: zero motion is white, a vector of length
@@ -52,7 +55,8 @@ def flow_to_color(flow: np.ndarray, *, max_radius: float | None = None) -> np.nd
     colour). Non-finite vectors are drawn black.
 
     Args:
-        flow: ``[H, W, 2]`` flow in pixels (u, v).
+        flow: ``[H, W, 2]`` NumPy flow in pixels (u, v), or a tensor ``[2, H, W]`` / ``[1, 2, H, W]``
+            (torchvision/ptlflow layout, any device).
         max_radius: the magnitude drawn fully saturated. None normalises per image (by the
             largest finite magnitude, as RAFT's ``flow_viz``); a fixed value makes colours
             comparable between frames of a video.
@@ -64,7 +68,7 @@ def flow_to_color(flow: np.ndarray, *, max_radius: float | None = None) -> np.nd
         >>> flow_to_color(np.array([[[1.0, 0.0]]], np.float32), max_radius=1.0)[0, 0].tolist()
         [255, 0, 0]
     """
-    flow = _check_flow(flow)
+    flow = _check_flow(flow_hwc(flow))
     if max_radius is not None and not (np.isfinite(max_radius) and max_radius > 0):
         raise InputError(f"max_radius must be a positive number or None, got {max_radius}")
     finite = np.isfinite(flow).all(axis=2)
@@ -247,3 +251,67 @@ def demo_figure(img0: np.ndarray, img1: np.ndarray, flow: np.ndarray, *, gt_flow
     if title:
         rows.insert(0, _label_bar(title, width, max(18, height // 12)))
     return np.concatenate(rows, axis=0)
+
+
+# ----------------------------------------------------------------------------- sample preview
+
+#: One sample of :func:`preview_grid`: ``(img0, img1, flow, valid, occlusion, label)``.
+PreviewRow = tuple[np.ndarray, np.ndarray, "np.ndarray | None", "np.ndarray | None", "np.ndarray | None", str]
+
+
+def _preview_color(flow: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
+    """Flow colour-coded with its own largest valid magnitude, black where invalid."""
+    shown = flow.astype(np.float32).copy()
+    if valid is not None:
+        shown[~valid] = np.nan  # drawn black
+    mag = np.hypot(shown[..., 0], shown[..., 1])
+    finite = np.isfinite(mag)
+    radius = float(mag[finite].max()) if finite.any() else 1.0
+    return flow_to_color(shown, max_radius=max(radius, 1e-3))
+
+
+def _preview_mask(valid: np.ndarray | None, occlusion: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray:
+    """The mask tile: white where valid, red where valid and occluded."""
+    out = np.zeros((*shape, 3), np.uint8)
+    if valid is not None:
+        out[valid] = 255
+    if occlusion is not None:
+        out[occlusion if valid is None else occlusion & valid] = (220, 30, 30)
+    return out
+
+
+def _preview_tile(image: np.ndarray, height: int, label: str) -> np.ndarray:
+    """``image`` scaled to ``height`` rows under an 18-pixel label bar."""
+    h, w = image.shape[:2]
+    width = max(1, round(w * height / h))
+    body = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA if height < h else cv2.INTER_NEAREST)
+    bar = np.full((18, width, 3), 255, np.uint8)
+    cv2.putText(bar, label, (3, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.concatenate([bar, body], axis=0)
+
+
+def preview_grid(rows: list[PreviewRow], height: int) -> np.ndarray:
+    """Stack samples into one RGB uint8 picture, one row of four tiles per sample (``neuflow data preview``).
+
+    Each row is frame 0, frame 1, the colour-coded flow (black where invalid; grey when there is
+    no ground truth) and the mask (white = valid; red = valid but occluded in frame 1).
+
+    Args:
+        rows: per sample ``(img0, img1, flow, valid, occlusion, label)``: RGB uint8 ``[H, W, 3]``
+            frames, flow float ``[H, W, 2]`` or None, bool masks ``[H, W]`` or None, a label.
+        height: height in pixels of each tile (>= 16).
+    """
+    if height < 16:
+        raise InputError(f"--height must be at least 16, got {height}")
+    lines = []
+    for img0, img1, flow, valid, occ, label in rows:
+        shape = img0.shape[:2]
+        flow_img = _preview_color(flow, valid) if flow is not None else np.full((*shape, 3), 128, np.uint8)
+        flow_label = "flow" if flow is not None else "flow: no ground truth"
+        mask_label = "valid (red: occluded)" if occ is not None else "valid"
+        tiles = [_preview_tile(img0, height, f"frame 0  {label}"), _preview_tile(img1, height, "frame 1"),
+                 _preview_tile(flow_img, height, flow_label), _preview_tile(_preview_mask(valid, occ, shape), height, mask_label)]
+        lines.append(np.concatenate(tiles, axis=1))
+    width = max(line.shape[1] for line in lines)
+    return np.concatenate([np.pad(line, ((0, 4), (0, width - line.shape[1]), (0, 0)), constant_values=255)
+                           for line in lines], axis=0)

@@ -17,7 +17,18 @@ from typing import Sequence
 from ..errors import NeuFlowError
 
 # Subcommand modules, in the order ``neuflow --help`` lists them.
-_COMMANDS = ("demo", "infer", "export", "data", "eval", "bench", "train")
+_COMMANDS = ("demo", "infer", "export", "data", "eval", "submit", "bench", "train", "weights")
+
+
+def positive_int(text: str) -> int:
+    """argparse type for counts such as ``--threads``: a whole number >= 1 (a one-line usage error otherwise)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,6 +60,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except OSError as exc:  # disk full, permission denied, ... outside our own checks
         print(f"neuflow {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except MemoryError:  # anywhere, e.g. a huge input that passed every size check: one line, not a traceback
+        print(f"neuflow {args.command}: error: out of memory (MemoryError); use smaller inputs (e.g. --max-side) "
+              "or a machine with more memory", file=sys.stderr)
         return 1
 
 

@@ -7,7 +7,9 @@ import sys
 
 from .. import bench
 from .._fileio import atomic_path
-from .eval import _size
+from ..models import VARIANT_ALIASES, VARIANTS
+from .args import size_arg
+from . import positive_int
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -16,18 +18,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Benchmark NeuFlow and its peers on the same frames in one run: latency (median/min/max after "
                     "warm-up), FPS, counted GFLOPs, effective GFLOP/s vs an in-run matmul yardstick, peak memory, "
                     "largest batch in a memory budget, ratios to NeuFlow; markdown table, JSON, EPE-vs-FPS plot.")
-    p.add_argument("--sizes", nargs="+", type=_size, metavar="HxW",
+    p.add_argument("--sizes", nargs="+", type=size_arg, metavar="HxW",
                    help="input sizes (height x width); default: the paper's 540x960 436x1024 384x512")
     p.add_argument("--modes", nargs="+", default=["pair"], choices=bench.MODES,
                    help="pair: 2-frame; stream: one backbone per frame")
     p.add_argument("--outputs", nargs="+", default=["full"], choices=bench.OUTPUTS,
                    help="full-resolution flow, or the 1/8 flow (skips the upsampler)")
-    p.add_argument("--precision", nargs="+", default=["fp32"], choices=bench.PRECISIONS, dest="precisions")
+    p.add_argument("--precision", nargs="+", default=["fp32"], choices=bench.PRECISIONS, dest="precisions",
+                   help="int8: OpenVINO post-training quantization (with --backend openvino; other backends skip it)")
     p.add_argument("--backend", nargs="+", default=["eager"], choices=bench.BACKENDS, dest="backends",
                    help="eager: fp32 model under autocast; prepared: neuflow.precision.prepare_for_inference; "
                         "openvino: compiled by OpenVINO (CPU)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
-    p.add_argument("--threads", type=int, help="torch and OpenCV threads (default: unchanged)")
+    p.add_argument("--threads", type=positive_int, help="torch and OpenCV threads (default: unchanged)")
     p.add_argument("--batch", type=int, default=1)
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--repeats", type=int, default=10)
@@ -37,14 +40,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-flops", action="store_true", help="skip FLOP counting")
     p.add_argument("--budget-gb", type=float, default=8.0, help="memory budget for the largest batch (GB)")
     p.add_argument("--no-yardstick", action="store_true", help="skip the matmul yardstick")
-    p.add_argument("--weights", help="checkpoint path (default: the bundled weights, else random weights)")
-    p.add_argument("--model", default="neuflow", choices=("neuflow", "neuflow_test"),
-                   help="architecture when no weights file is used (neuflow_test: the tiny test variant)")
+    p.add_argument("--weights", help="checkpoint path or weights name: things, sintel, synthetic "
+                                      "(default: the bundled weights, else random weights)")
+    p.add_argument("--model", default="neuflow_v1", choices=(*VARIANTS, *VARIANT_ALIASES),
+                   help="architecture when no weights file is used (neuflow_test: the tiny test variant; "
+                        "neuflow: another name of neuflow_v1)")
     p.add_argument("--accuracy", choices=("motorcycle", "synthetic"),
                    help="dataset for the EPE column and plot (default with --plot: motorcycle)")
     p.add_argument("--accuracy-scale", type=float, default=1.0, help="motorcycle resize factor")
     p.add_argument("--accuracy-count", type=int, default=16, help="synthetic: number of pairs")
-    p.add_argument("--accuracy-size", type=_size, default=(384, 512), help="synthetic: HxW")
+    p.add_argument("--accuracy-size", type=size_arg, default=(384, 512), help="synthetic: HxW")
     p.add_argument("--json", help="write the records as JSON to this path")
     p.add_argument("--md", help="write the markdown table to this path")
     p.add_argument("--plot", help="write the EPE-vs-FPS scatter (PNG) to this path")
@@ -55,13 +60,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _model(weights: str | None, arch: str):
     """(model, random_weights): the given weights, else the bundled default, else random init."""
     from ..checkpoint import default_weights_path, load_model
-    from ..models import neuflow_test, neuflow_v1
+    from ..models import build_variant
 
-    if weights is not None or (arch == "neuflow" and default_weights_path() is not None):
+    arch = VARIANT_ALIASES.get(arch, arch)
+    if weights is not None or (arch == "neuflow_v1" and default_weights_path() is not None):
         return load_model(weights), False
     print("neuflow bench: warning: no weights file and no bundled default weights; benchmarking randomly "
           "initialised weights (speed does not depend on the weights, EPE does)", file=sys.stderr)
-    return (neuflow_test() if arch == "neuflow_test" else neuflow_v1()).eval(), True
+    return build_variant(arch).eval(), True
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,4 +1,5 @@
-"""``neuflow data preview``: a PNG grid of training samples, to look at what the model learns from.
+"""``neuflow data preview``: a PNG grid of training samples, to look at what the model learns from
+(the picture is drawn by :func:`neuflow.viz.preview_grid`).
 
 Each row is one sample: frame 0, frame 1, the colour-coded flow (Middlebury wheel, black
 where invalid) and the mask (white = valid; for the synthetic generator, red = valid but
@@ -11,13 +12,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import cv2
 import numpy as np
 
+from ..data.registry import DATASETS, ROOT_NAMES, build
 from ..errors import InputError
+from ..viz import PreviewRow, preview_grid
 
-_PASS_DATASETS = ("things", "sintel")
-_SPLIT_DATASETS = ("chairs", "things", "sintel", "kitti")
+_PASS_DATASETS = tuple(n for n in ROOT_NAMES if DATASETS[n].passes)
+_SPLIT_DATASETS = tuple(n for n in ROOT_NAMES if DATASETS[n].splits)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -25,7 +27,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                    description="Tools for the training data.")
     sub = parser.add_subparsers(dest="data_command", metavar="ACTION")
     sub.required = True
-    from ..data.datasets import DATASETS
     from ..data.stages import STAGES
 
     p = sub.add_parser(
@@ -35,11 +36,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "--dataset NAME --root DIR, or --stage STAGE --root DATASETS_DIR (augmented as in training).")
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--synthetic", action="store_true", help="samples of the procedural generator")
-    source.add_argument("--dataset", choices=sorted(DATASETS), help="a dataset by name (needs --root)")
+    source.add_argument("--dataset", choices=sorted(ROOT_NAMES), help="a dataset by name (needs --root)")
     source.add_argument("--stage", choices=tuple(STAGES), help="a training stage's augmented mixture (needs --root)")
-    p.add_argument("--root", type=Path, help="dataset folder (--dataset) or the folder holding all datasets (--stage)")
+    p.add_argument("--root", type=Path, help="dataset folder or a folder holding it (--dataset), or the folder "
+                                             "holding all datasets (--stage)")
     p.add_argument("--split", default=None, help="split of --dataset (train/val for chairs, train/test otherwise)")
-    p.add_argument("--pass", dest="pass_name", default=None, help="clean or final (things, sintel)")
+    p.add_argument("--pass", dest="pass_name", default=None, help="clean, final or both (things, sintel)")
     p.add_argument("--crop", type=int, nargs=2, default=None, metavar=("H", "W"),
                    help="crop of --stage (default: the stage's own, e.g. 384 768 for things)")
     p.add_argument("--size", type=int, nargs=2, default=(384, 512), metavar=("H", "W"),
@@ -55,7 +57,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 # ----------------------------------------------------------------------------- sources
-_Row = tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None, str]
 
 
 def _indices(length: int, num: int, start: int, shuffle: bool, seed: int) -> list[int]:
@@ -70,7 +71,7 @@ def _indices(length: int, num: int, start: int, shuffle: bool, seed: int) -> lis
     return list(range(start, min(start + num, length)))
 
 
-def _synthetic_rows(size: tuple[int, int], num: int, start: int, seed: int) -> list[_Row]:
+def _synthetic_rows(size: tuple[int, int], num: int, start: int, seed: int) -> list[PreviewRow]:
     try:
         from ..data.synthetic import SyntheticFlowDataset
     except ImportError as exc:
@@ -78,15 +79,15 @@ def _synthetic_rows(size: tuple[int, int], num: int, start: int, seed: int) -> l
     if start < 0:
         raise InputError(f"--start must be >= 0, got {start}")
     data = SyntheticFlowDataset(start + max(num, 0), size=size, seed=seed)  # every index is a fresh scene
-    rows: list[_Row] = []
+    rows: list[PreviewRow] = []
     for i in _indices(len(data), num, start, False, seed):
         s = data.sample(i)
         rows.append((s["img0"], s["img1"], s["flow"], s["valid"], s["occlusion"], f"synthetic #{i}"))
     return rows
 
 
-def _dataset_rows(dataset: object, indices: list[int]) -> list[_Row]:
-    rows: list[_Row] = []
+def _dataset_rows(dataset: object, indices: list[int]) -> list[PreviewRow]:
+    rows: list[PreviewRow] = []
     for i in indices:
         img0, img1, flow, valid = dataset[i]  # type: ignore[index]
         as_hwc = lambda t: t.permute(1, 2, 0).numpy()  # noqa: E731
@@ -99,7 +100,6 @@ def _dataset_rows(dataset: object, indices: list[int]) -> list[_Row]:
 
 
 def _open(args: argparse.Namespace) -> object:
-    from ..data.datasets import DATASETS
     from ..data.stages import build_stage_dataset
 
     if args.root is None:
@@ -107,65 +107,11 @@ def _open(args: argparse.Namespace) -> object:
     if args.stage:
         crop = None if args.crop is None else (args.crop[0], args.crop[1])
         return build_stage_dataset(args.stage, args.root, crop_size=crop, seed=args.seed)
-    kwargs = {}
-    if args.split is not None:
-        if args.dataset not in _SPLIT_DATASETS:
-            raise InputError(f"--split applies to {', '.join(_SPLIT_DATASETS)}, not {args.dataset}")
-        kwargs["split"] = args.split
-    if args.pass_name is not None:
-        if args.dataset not in _PASS_DATASETS:
-            raise InputError(f"--pass applies to {', '.join(_PASS_DATASETS)}, not {args.dataset}")
-        kwargs["pass_name"] = args.pass_name
-    return DATASETS[args.dataset](args.root, **kwargs)
-
-
-# ----------------------------------------------------------------------------- rendering
-def _color(flow: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
-    from ..viz import flow_to_color
-
-    shown = flow.astype(np.float32).copy()
-    if valid is not None:
-        shown[~valid] = np.nan  # drawn black
-    mag = np.hypot(shown[..., 0], shown[..., 1])
-    finite = np.isfinite(mag)
-    radius = float(mag[finite].max()) if finite.any() else 1.0
-    return flow_to_color(shown, max_radius=max(radius, 1e-3))
-
-
-def _mask(valid: np.ndarray | None, occlusion: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray:
-    out = np.zeros((*shape, 3), np.uint8)
-    if valid is not None:
-        out[valid] = 255
-    if occlusion is not None:
-        out[occlusion if valid is None else occlusion & valid] = (220, 30, 30)
-    return out
-
-
-def _tile(image: np.ndarray, height: int, label: str) -> np.ndarray:
-    h, w = image.shape[:2]
-    width = max(1, round(w * height / h))
-    body = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA if height < h else cv2.INTER_NEAREST)
-    bar = np.full((18, width, 3), 255, np.uint8)
-    cv2.putText(bar, label, (3, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-    return np.concatenate([bar, body], axis=0)
-
-
-def preview_grid(rows: list[_Row], height: int) -> np.ndarray:
-    """Stack samples into one RGB uint8 picture, one row of four tiles per sample."""
-    if height < 16:
-        raise InputError(f"--height must be at least 16, got {height}")
-    lines = []
-    for img0, img1, flow, valid, occ, label in rows:
-        shape = img0.shape[:2]
-        flow_img = _color(flow, valid) if flow is not None else np.full((*shape, 3), 128, np.uint8)
-        flow_label = "flow" if flow is not None else "flow: no ground truth"
-        mask_label = "valid (red: occluded)" if occ is not None else "valid"
-        tiles = [_tile(img0, height, f"frame 0  {label}"), _tile(img1, height, "frame 1"),
-                 _tile(flow_img, height, flow_label), _tile(_mask(valid, occ, shape), height, mask_label)]
-        lines.append(np.concatenate(tiles, axis=1))
-    width = max(line.shape[1] for line in lines)
-    return np.concatenate([np.pad(line, ((0, 4), (0, width - line.shape[1]), (0, 0)), constant_values=255)
-                           for line in lines], axis=0)
+    if args.split is not None and args.dataset not in _SPLIT_DATASETS:
+        raise InputError(f"--split applies to {', '.join(_SPLIT_DATASETS)}, not {args.dataset}")
+    if args.pass_name is not None and args.dataset not in _PASS_DATASETS:
+        raise InputError(f"--pass applies to {', '.join(_PASS_DATASETS)}, not {args.dataset}")
+    return build(args.dataset, args.root, args.split, args.pass_name)
 
 
 def _preview(args: argparse.Namespace) -> int:

@@ -13,13 +13,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "colour-coded flow, and the warping error next to the error without warping.")
     parser.add_argument("-o", "--output", default="demo.png", help="picture to write (default: demo.png)")
     parser.add_argument("--weights", default=None,
-                        help="checkpoint to use instead of the bundled default weights")
+                        help="weights instead of the bundled default: a checkpoint path or a name "
+                             "(things, sintel, synthetic; see neuflow weights list)")
     parser.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
     parser.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ..infer import run_demo
+    from ..demo import run_demo
 
     result = run_demo(args.output, weights=args.weights, device=args.device)
     if result.notice:

@@ -7,15 +7,11 @@ import csv
 import json
 
 from .._fileio import atomic_path
-from ..evaluate import PROTOCOLS, EvalResult, build_dataset, evaluate
-
-
-def _size(text: str) -> tuple[int, int]:
-    try:
-        h, w = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected HxW such as 384x512, got {text!r}") from None
-    return h, w
+from ..data.registry import DATASETS, NAMES, PROTOCOLS
+from ..evaluate import EvalResult, build_dataset, evaluate
+from ..options import COMPUTE_PRECISIONS, EVAL_BACKENDS, PADDINGS, RESOLUTIONS
+from .args import size_arg
+from . import positive_int
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -24,27 +20,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Evaluate NeuFlow weights on a dataset: EPE (pooled and per-image mean), 1/3/5 px outlier "
                     "percentages, KITTI Fl-all, noc/occ splits where the dataset has occlusion masks. "
                     "Padding and max-flow follow each dataset's protocol (docs/evaluation.md) unless given.")
-    p.add_argument("--dataset", required=True, choices=list(PROTOCOLS), help="dataset name")
-    p.add_argument("--root", help="the dataset's folder (all but motorcycle and synthetic)")
+    p.add_argument("--dataset", required=True, choices=NAMES, help="dataset name")
+    p.add_argument("--root", help="the dataset's folder, or a folder holding it as e.g. Sintel/ or KittiFlow/ "
+                                  "(all but motorcycle and synthetic)")
     p.add_argument("--split", help="override the protocol's split (e.g. train, val, test)")
-    p.add_argument("--pass", dest="pass_name", default="clean", choices=("clean", "final"),
-                   help="Sintel / Things pass")
+    p.add_argument("--pass", dest="pass_name", default=None, choices=DATASETS["sintel"].passes,
+                   help="Sintel / Things pass: clean (default), final or both")
     p.add_argument("--kitti-flow", default="flow_occ", choices=("flow_occ", "flow_noc"),
                    help="KITTI ground truth: all pixels (flow_occ) or non-occluded only (flow_noc)")
-    p.add_argument("--weights", help="checkpoint path (default: the bundled weights)")
-    p.add_argument("--resolution", default="full", choices=("full", "s8"),
+    p.add_argument("--weights", help="checkpoint path or weights name: things, sintel, synthetic "
+                                      "(default: the bundled weights)")
+    p.add_argument("--resolution", default="full", choices=RESOLUTIONS,
                    help="full resolution, or the 1/8-resolution protocol (errors in 1/8 pixels)")
-    p.add_argument("--padding", choices=("sintel", "kitti"), help="override the dataset's padding mode")
+    p.add_argument("--padding", choices=PADDINGS, help="override the dataset's padding mode")
     p.add_argument("--max-flow", type=float, help="count only pixels with |gt| below this (Things default 400)")
-    p.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "fp16"),
+    p.add_argument("--precision", default="fp32", choices=COMPUTE_PRECISIONS,
                    help="autocast precision (torch), or OpenVINO's inference precision (fp32, bf16)")
-    p.add_argument("--backend", default="torch", choices=("torch", "openvino"),
+    p.add_argument("--backend", default="torch", choices=EVAL_BACKENDS,
                    help="torch (default) or openvino (the network compiled by OpenVINO, CPU)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
-    p.add_argument("--threads", type=int, help="torch CPU threads")
+    p.add_argument("--threads", type=positive_int, help="torch CPU threads")
     p.add_argument("--scale", type=float, default=1.0, help="motorcycle: resize factor in (0, 1]")
     p.add_argument("--count", type=int, default=64, help="synthetic: number of pairs")
-    p.add_argument("--size", type=_size, default=(384, 512), help="synthetic: HxW")
+    p.add_argument("--size", type=size_arg, default=(384, 512), help="synthetic: HxW")
     p.add_argument("--seed", type=int, default=0, help="synthetic: seed")
     p.add_argument("--per-image", action="store_true", help="also print (and save) each image's metrics")
     p.add_argument("--json", help="write the result as JSON to this path")
@@ -76,20 +74,16 @@ def run(args: argparse.Namespace) -> int:
     dataset = build_dataset(args.dataset, args.root, split=args.split, pass_name=args.pass_name,
                             kitti_flow=args.kitti_flow, scale=args.scale, count=args.count, size=args.size,
                             seed=args.seed)
-    max_flow = args.max_flow if args.max_flow is not None else protocol["max_flow"]
-    precision = args.precision
-    if args.backend == "openvino":
-        from ..errors import InputError
-        from ..openvino_model import OpenVinoFlowModel
+    max_flow = args.max_flow if args.max_flow is not None else protocol.max_flow
+    if args.backend == "openvino":  # compiled in the precision; evaluate runs it as built
+        from ..backends import open_backend
 
-        if resolve_device(args.device).type != "cpu":
-            raise InputError(f"--backend openvino runs on the CPU; got --device {args.device}")
-        model, precision = OpenVinoFlowModel(model, precision=args.precision), "fp32"  # precision of the compile
-    result = evaluate(model, dataset, padding=args.padding or protocol["padding"], max_flow=max_flow,
-                      resolution=args.resolution, precision=precision, per_image=args.per_image,
+        model = open_backend(model, backend="openvino", device=args.device, precision=args.precision)
+    result = evaluate(model, dataset, padding=args.padding or protocol.padding, max_flow=max_flow,
+                      resolution=args.resolution, precision=args.precision, per_image=args.per_image,
                       progress=not args.no_progress)
     result.settings.update(dataset=args.dataset, weights=args.weights or "default", split=args.split
-                           or protocol["split"], pass_name=args.pass_name, backend=args.backend,
+                           or protocol.split, pass_name=getattr(dataset, "pass_name", None), backend=args.backend,
                            precision=args.precision)
     print(result.table(f"{args.dataset} ({args.resolution}, {result.n_images} pairs)"))
     if args.per_image:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ..options import ONNX_EXPORTERS, PADDINGS
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("export", help="export the network (ONNX)",
@@ -15,12 +17,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Export to ONNX, run onnx.checker, and compare ONNX Runtime with PyTorch on the bundled real "
                     "pair (fails above 1e-3 px). For TensorRT: trtexec --onnx=FILE --fp16 --saveEngine=FILE.engine")
     onnx.add_argument("-o", "--output", required=True, help="the .onnx file to write")
-    onnx.add_argument("--weights", default=None, help="checkpoint (default: the bundled weights)")
+    onnx.add_argument("--weights", default=None, help="checkpoint path or weights name: things, sintel, "
+                                                           "synthetic (default: the bundled weights)")
     onnx.add_argument("--height", type=int, required=True, help="input height (static) / check height (dynamic)")
     onnx.add_argument("--width", type=int, required=True, help="input width (static) / check width (dynamic)")
-    onnx.add_argument("--dynamic", action="store_true", help="symbolic batch, height and width")
-    onnx.add_argument("--opset", type=int, default=17, help="ONNX opset, >= 16 (default 17)")
-    onnx.add_argument("--padding", choices=("sintel", "kitti"), default="sintel")
+    onnx.add_argument("--dynamic", action="store_true",
+                      help="symbolic batch, height and width: any size >= 32 (padded inside the graph)")
+    onnx.add_argument("--opset", type=int, default=18,
+                      help="ONNX opset, >= 16 (default 18; below 18 the TorchScript exporter writes the file)")
+    onnx.add_argument("--exporter", choices=ONNX_EXPORTERS, default="auto",
+                      help="auto (default): torch.export (torch.onnx.export dynamo=True, needs onnxscript), and "
+                           "torch's deprecated TorchScript exporter only when that cannot run; dynamo: torch.export "
+                           "or an error; torchscript: the legacy exporter")
+    onnx.add_argument("--padding", choices=PADDINGS, default="sintel",
+                      help="how inputs are padded to a multiple of 16, frozen into the file: sintel (default: split "
+                           "evenly, replicated edges) or kitti (all height padding at the bottom, as the KITTI protocol)")
     onnx.add_argument("--no-check", action="store_true", help="skip the checker and the ONNX Runtime comparison")
     onnx.set_defaults(func=_run)
 
@@ -31,9 +42,9 @@ def _run(args: argparse.Namespace) -> int:
 
     model = load_model(args.weights)
     report = export_onnx(model, args.output, height=args.height, width=args.width, dynamic=args.dynamic,
-                         opset=args.opset, padding=args.padding, check=not args.no_check)
+                         opset=args.opset, padding=args.padding, check=not args.no_check, exporter=args.exporter)
     if report.max_abs_diff is not None:
         sizes = ", ".join(f"{h}x{w}" for h, w in report.sizes)
         print(f"checked: ONNX Runtime vs PyTorch max |diff| {report.max_abs_diff:.2e} px at {sizes}")
-    print(f"wrote {report.path}")
+    print(f"wrote {report.path} ({report.exporter} exporter)")
     return 0

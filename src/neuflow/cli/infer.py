@@ -7,7 +7,9 @@ import sys
 import warnings
 from pathlib import Path
 
-from ..infer import OUTPUT_FORMATS
+from ..backends import AUTO_OPENVINO_MIN_FRAMES
+from ..backends.openvino import CACHE_ENV
+from ..options import BACKENDS, BAD_FRAME_ACTIONS, FLOW_OUTPUTS, OUTPUT_FORMATS, PADDINGS, PRECISIONS, VIDEO_SCALES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -20,22 +22,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("-o", "--output", required=True, type=Path, help="output folder (created if needed)")
     parser.add_argument("-f", "--format", dest="formats", nargs="+", default=["flo"], choices=OUTPUT_FORMATS,
                         help="outputs: flo (Middlebury), kitti (16-bit PNG), npy, color (PNG), mp4 (frame | flow "
-                             "video); default: flo")
+                             "video named after the input, e.g. walk_flow.mp4; H.264 with imageio-ffmpeg installed, "
+                             "else mp4v); default: flo")
     backend = parser.add_argument_group("model")
     backend.add_argument("--weights", default=None,
-                         help="checkpoint: official .pth or project file (default: the bundled weights)")
-    backend.add_argument("--backend", choices=("auto", "torch", "openvino", "onnxruntime"), default="auto",
-                         help="auto (default): onnxruntime with --onnx; else openvino on the CPU when installed and "
-                              "the input has 50 frames or more, or is a camera (it compiles for a few seconds "
-                              "first; set NEUFLOW_OPENVINO_CACHE=DIR to keep compiled graphs between runs); else torch")
+                         help="checkpoint path (official .pth, project file, ptlflow .ckpt) or weights name: "
+                              "things, sintel, synthetic (default: the bundled weights; neuflow weights list)")
+    backend.add_argument("--backend", choices=BACKENDS, default="auto",
+                         help=f"auto (default): onnxruntime with --onnx; else openvino on the CPU when installed and "
+                              f"the input has {AUTO_OPENVINO_MIN_FRAMES} frames or more, or is a camera (it compiles "
+                              f"for a few seconds first; set {CACHE_ENV}=DIR to keep compiled graphs between runs); "
+                              "else torch")
     backend.add_argument("--onnx", default=None, help="ONNX file for --backend onnxruntime (neuflow export onnx)")
     backend.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
-    backend.add_argument("--precision", choices=("fp32", "bf16", "fp16", "auto"), default="auto",
+    backend.add_argument("--precision", choices=PRECISIONS, default="auto",
                          help="auto (default): the fastest measured for the device (bf16 on CPUs with AMX or "
-                              "AVX512-BF16, fp16 on CUDA, else fp32); or fp32, bf16, fp16 (CUDA)")
-    backend.add_argument("--flow-output", choices=("full", "s8"), default="full",
+                              "AVX512-BF16, fp16 on CUDA, else fp32); or fp32, bf16, fp16 (CUDA), int8 (OpenVINO on the CPU: "
+                              "post-training quantization, calibrated on synthetic pairs for each new size)")
+    backend.add_argument("--flow-output", choices=FLOW_OUTPUTS, default="full",
                          help="full: convex upsampling (default); s8: the 1/8 flow upsampled bilinearly (faster)")
-    backend.add_argument("--padding", choices=("sintel", "kitti"), default="sintel")
+    backend.add_argument("--padding", choices=PADDINGS, default="sintel",
+                         help="how frames are padded to a multiple of 16 for the network (the flow is cropped "
+                              "back): sintel (default: split evenly, replicated edges) or kitti (all height padding "
+                              "at the bottom, as the KITTI protocol)")
     backend.add_argument("--batch-size", type=int, default=1, help="frame pairs per network call")
     size = backend.add_mutually_exclusive_group()
     size.add_argument("--max-side", type=int, default=None,
@@ -44,12 +53,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     frames = parser.add_argument_group("frames and outputs")
     frames.add_argument("--resize-frames", action="store_true",
                         help="resize frames whose size differs from the first frame instead of stopping")
-    frames.add_argument("--on-bad-frame", choices=("stop", "skip"), default="stop",
+    frames.add_argument("--on-bad-frame", choices=BAD_FRAME_ACTIONS, default="stop",
                         help="unreadable frame in a folder or video: stop with an error (default) or skip it")
     frames.add_argument("--max-frames", type=int, default=None, help="stop after this many frames (cameras)")
     frames.add_argument("--skip-existing", action="store_true", help="skip pairs whose outputs already exist")
     frames.add_argument("--max-radius", type=float, default=None,
-                        help="fixed colour-wheel radius in pixels for color/mp4 (default: per image)")
+                        help="fixed colour-wheel radius in pixels for color and mp4 (default: per image for color; "
+                             "for mp4 see --video-scale)")
+    frames.add_argument("--video-scale", choices=VIDEO_SCALES, default="fixed",
+                        help="mp4 colour scale without --max-radius: fixed (default: one radius for the whole video, "
+                             "the 99th percentile of |flow| over its first 10 flows) or per-frame (flickers)")
     frames.add_argument("--arrows", action="store_true", help="draw arrows on the colour images")
     frames.add_argument("--fps", type=float, default=None, help="frame rate of the mp4 (default: the video's or 10)")
     frames.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -63,7 +76,7 @@ def _run(args: argparse.Namespace) -> int:
         inputs=tuple(args.inputs), output_dir=args.output, formats=tuple(dict.fromkeys(args.formats)),
         weights=args.weights, onnx=args.onnx, backend=args.backend, device=args.device, precision=args.precision,
         output=args.flow_output, max_side=args.max_side, scale=args.scale, padding=args.padding,
-        batch_size=args.batch_size, max_radius=args.max_radius, arrows=args.arrows,
+        batch_size=args.batch_size, max_radius=args.max_radius, video_scale=args.video_scale, arrows=args.arrows,
         skip_existing=args.skip_existing, resize_frames=args.resize_frames, on_bad_frame=args.on_bad_frame,
         max_frames=args.max_frames, fps=args.fps, progress=not args.no_progress)
     with warnings.catch_warnings(record=True) as caught:
@@ -77,4 +90,8 @@ def _run(args: argparse.Namespace) -> int:
     if summary.bad_frames:
         line += f", {len(summary.bad_frames)} unreadable frame(s) skipped"
     print(line)
+    if summary.video is not None:
+        scale = (f", colour radius {summary.video_radius:.3g} px for the whole video (--max-radius to set it)"
+                 if summary.video_radius is not None else "")
+        print(f"video: {summary.video} ({summary.video_codec}{scale})")
     return 0

@@ -20,7 +20,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--resume", metavar="PATH|auto",
                         help="continue exactly from a training checkpoint, a run folder, or 'auto' (the latest "
                              "checkpoint of the config's out_dir, if any)")
-    parser.add_argument("--init", metavar="WEIGHTS", help="start from these weights (official .pth accepted)")
+    parser.add_argument("--init", metavar="WEIGHTS", help="start from these weights (official .pth accepted, or a "
+                        "weights name: things, sintel, synthetic)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="start a new run in an out_dir that holds one, deleting its checkpoints (without it, "
+                             "and without --resume, such a folder is refused)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config entry, e.g. --set optim.lr=2e-4 (repeatable)")
     parser.add_argument("--export", metavar="CHECKPOINT",
@@ -52,6 +56,11 @@ def _run(args: argparse.Namespace) -> int:
         cfg = apply_overrides(load_training_checkpoint(resolve_resume(args.resume, "."))["config"], overrides)
     else:
         raise InputError("neuflow train needs --config FILE (or --resume CHECKPOINT, which holds its config)")
-    result = fit(cfg, resume=args.resume)
-    print(f"stopped at step {result.step} ({result.stopped}); last checkpoint {result.checkpoint}")
+    result = fit(cfg, resume=args.resume, overwrite=args.overwrite)
+    if result.stopped == "already_finished":
+        print(f"nothing to train: {result.checkpoint} is already at step {result.step}, which is max_steps; "
+              f"raise max_steps (--set max_steps=N) to train further")
+        return 0
+    print(f"stopped at step {result.step} ({result.stopped}); last checkpoint "
+          f"{result.checkpoint or 'none (no step was trained)'}")
     return 0 if result.stopped != "signal" else 130

@@ -14,6 +14,8 @@ previews). Datasets mix with integer multipliers: ``40 * sintel + 200 * kitti``;
 
 Each ``root`` is the dataset's own folder (drawn in its class docstring); a missing
 folder raises :class:`~neuflow.errors.MissingFileError` naming the expected path.
+:mod:`neuflow.data.registry` builds them by name and also takes a folder holding them
+(``datasets/`` with ``Sintel/``, ``KITTI/`` or torchvision's ``KittiFlow/``...).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from ..errors import FileFormatError, InputError, MissingFileError
 from ..io import FLOW_EXTENSIONS, IMAGE_EXTENSIONS, read_flow, read_image
 
 __all__ = [
-    "DATASETS", "FlowDataset", "FlowDatasetMix", "FlyingChairs", "FlyingThings3D", "FolderFlowDataset", "HD1K",
+    "FlowDataset", "FlowDatasetMix", "FlyingChairs", "FlyingThings3D", "FolderFlowDataset", "HD1K",
     "KittiFlow", "Sample", "Sintel",
 ]
 
@@ -47,10 +49,16 @@ MAX_DENSE_FLOW = 1000.0
 MIN_CONSISTENT_SHARE = 0.3
 
 
-def _verify(name: str, value: str, allowed: Sequence[str]) -> str:
+def verify_str_arg(name: str, value: str, allowed: Sequence[str]) -> str:
+    """Return ``value`` if it is one of ``allowed`` (a split, pass or stage name), else raise :class:`InputError`."""
     if value not in allowed:
         raise InputError(f"{name} must be one of {tuple(allowed)}, got {value!r}")
     return value
+
+
+def _passes(pass_name: str) -> tuple[str, ...]:
+    """The render passes of ``pass_name``: ``"both"`` is clean then final."""
+    return ("clean", "final") if pass_name == "both" else (verify_str_arg("pass_name", pass_name, ("clean", "final")),)
 
 
 def _need_dir(path: Path, hint: str) -> Path:
@@ -215,7 +223,7 @@ class FlyingChairs(FlowDataset):
     def __init__(self, root: str | Path, split: str = "train", *, split_file: str | Path | None = None,
                  augmentor: Augmentor | None = None) -> None:
         super().__init__(augmentor=augmentor)
-        self.root, self.split = Path(root), _verify("split", split, ("train", "val"))
+        self.root, self.split = Path(root), verify_str_arg("split", split, ("train", "val"))
         data = _need_dir(self.root / "data", "FlyingChairs *_img1.ppm, *_img2.ppm, *_flow.flo files")
         split_path = Path(split_file) if split_file is not None else self.root / "FlyingChairs_train_val.txt"
         if not split_path.is_file():
@@ -258,7 +266,7 @@ class FlyingThings3D(FlowDataset):
 
     Args:
         split: ``"train"`` (TRAIN) or ``"test"`` (TEST).
-        pass_name: ``"clean"`` or ``"final"``.
+        pass_name: ``"clean"``, ``"final"`` or ``"both"`` (the clean pairs, then the final ones).
         directions: any of ``"into_future"``, ``"into_past"``.
         occlusion_filter: read the consistency PNG stored next to each ``.pfm`` (from the
             official ``write_occ.py``; non-zero = visible) and zero the valid mask of a
@@ -270,12 +278,21 @@ class FlyingThings3D(FlowDataset):
                  augmentor: Augmentor | None = None) -> None:
         super().__init__(augmentor=augmentor)
         self.root = Path(root)
-        self.split, self.pass_name = _verify("split", split, ("train", "test")), pass_name
-        _verify("pass_name", pass_name, ("clean", "final"))
+        self.split, self.pass_name = verify_str_arg("split", split, ("train", "test")), pass_name
+        passes = _passes(pass_name)
         for d in directions:
-            _verify("direction", d, ("into_future", "into_past"))
+            verify_str_arg("direction", d, ("into_future", "into_past"))
         self.directions, self.occlusion_filter = tuple(directions), occlusion_filter
-        part = split.upper()
+        for name in passes:
+            self._add_pass(name, split.upper())
+        if occlusion_filter:
+            self._occlusions = [f.with_suffix(".png") for f in self._flows]
+            missing = [p for p in self._occlusions if not p.is_file()]
+            if missing:
+                raise MissingFileError(f"occlusion_filter=True needs a consistency PNG next to every flow file; "
+                                       f"{len(missing)} missing, e.g. {missing[0]}")
+
+    def _add_pass(self, pass_name: str, part: str) -> None:
         frames = _need_dir(self.root / f"frames_{pass_name}pass" / part, f"FlyingThings3D {pass_name} pass frames")
         flow_root = _need_dir(self.root / "optical_flow" / part, "FlyingThings3D .pfm flows")
         scenes = sorted(p.relative_to(frames) for p in frames.glob("*/*") if p.is_dir())
@@ -296,12 +313,6 @@ class FlyingThings3D(FlowDataset):
                     else:
                         self._pairs.append((images[i + 1], images[i]))
                         self._flows.append(flows[i + 1])
-        if occlusion_filter:
-            self._occlusions = [f.with_suffix(".png") for f in self._flows]
-            missing = [p for p in self._occlusions if not p.is_file()]
-            if missing:
-                raise MissingFileError(f"occlusion_filter=True needs a consistency PNG next to every flow file; "
-                                       f"{len(missing)} missing, e.g. {missing[0]}")
 
     def __repr__(self) -> str:
         return f"FlyingThings3D({str(self.root)!r}, split={self.split!r}, pass_name={self.pass_name!r})"
@@ -322,30 +333,30 @@ class Sintel(FlowDataset):
 
     Args:
         split: ``"train"`` (training/) or ``"test"`` (test/, no ground truth).
-        pass_name: ``"clean"`` or ``"final"``.
+        pass_name: ``"clean"``, ``"final"`` or ``"both"`` (the clean pairs, then the final ones).
     """
 
     def __init__(self, root: str | Path, split: str = "train", pass_name: str = "clean", *,
                  augmentor: Augmentor | None = None) -> None:
         super().__init__(augmentor=augmentor)
         self.root = Path(root)
-        self.split, self.pass_name = _verify("split", split, ("train", "test")), pass_name
-        _verify("pass_name", pass_name, ("clean", "final"))
+        self.split, self.pass_name = verify_str_arg("split", split, ("train", "test")), pass_name
         base = self.root / ("training" if split == "train" else "test")
-        frames = _need_dir(base / pass_name, f"Sintel {pass_name} pass scenes")
-        scenes = sorted(p.name for p in frames.iterdir() if p.is_dir())
-        if not scenes:
-            raise FileFormatError(f"{frames}: malformed Sintel tree: no scene folders")
-        for scene in scenes:
-            images = _files(frames / scene, (".png",))
-            self._pairs += list(zip(images[:-1], images[1:]))
-            if split == "train":
-                fdir = _need_dir(base / "flow" / scene, "Sintel .flo ground truth")
-                flows = _files(fdir, (".flo",))
-                if len(flows) != len(images) - 1:
-                    raise FileFormatError(f"{fdir}: {len(flows)} .flo files for {len(images)} frames in "
-                                          f"{frames / scene}; expected one flow per consecutive pair")
-                self._flows += flows
+        for name in _passes(pass_name):
+            frames = _need_dir(base / name, f"Sintel {name} pass scenes")
+            scenes = sorted(p.name for p in frames.iterdir() if p.is_dir())
+            if not scenes:
+                raise FileFormatError(f"{frames}: malformed Sintel tree: no scene folders")
+            for scene in scenes:
+                images = _files(frames / scene, (".png",))
+                self._pairs += list(zip(images[:-1], images[1:]))
+                if split == "train":
+                    fdir = _need_dir(base / "flow" / scene, "Sintel .flo ground truth")
+                    flows = _files(fdir, (".flo",))
+                    if len(flows) != len(images) - 1:
+                        raise FileFormatError(f"{fdir}: {len(flows)} .flo files for {len(images)} frames in "
+                                              f"{frames / scene}; expected one flow per consecutive pair")
+                    self._flows += flows
 
     def __repr__(self) -> str:
         return f"Sintel({str(self.root)!r}, split={self.split!r}, pass_name={self.pass_name!r})"
@@ -373,8 +384,8 @@ class KittiFlow(FlowDataset):
     def __init__(self, root: str | Path, split: str = "train", *, flow_type: str = "flow_occ",
                  augmentor: Augmentor | None = None) -> None:
         super().__init__(augmentor=augmentor)
-        self.root, self.split = Path(root), _verify("split", split, ("train", "test"))
-        self.flow_type = _verify("flow_type", flow_type, ("flow_occ", "flow_noc"))
+        self.root, self.split = Path(root), verify_str_arg("split", split, ("train", "test"))
+        self.flow_type = verify_str_arg("flow_type", flow_type, ("flow_occ", "flow_noc"))
         base = self.root / ("training" if split == "train" else "testing")
         images = _need_dir(base / "image_2", "KITTI *_10.png / *_11.png frames")
         firsts = sorted(images.glob("*_10.png"))
@@ -475,10 +486,3 @@ class FolderFlowDataset(FlowDataset):
 
     def __repr__(self) -> str:
         return f"FolderFlowDataset({str(self.root)!r})"
-
-
-#: Dataset classes by the short names the CLI uses.
-DATASETS: dict[str, type[FlowDataset]] = {
-    "chairs": FlyingChairs, "things": FlyingThings3D, "sintel": Sintel, "kitti": KittiFlow, "hd1k": HD1K,
-    "folder": FolderFlowDataset,
-}

@@ -8,21 +8,42 @@ scikit-image is an optional dependency (``pip install 'neuflow[eval]'``).
 
 from __future__ import annotations
 
+from importlib import resources
+from pathlib import Path
+
 import cv2
 import numpy as np
 import torch
 from torch import Tensor
 from torch.utils.data import Dataset
 
-from ..errors import InputError, MissingFileError
+from ..errors import InputError, MissingDependencyError
+from ..io import read_flow, read_image
+
+
+def demo_pair() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The bundled real pair (a 216x320 Motorcycle crop, left -> right view; see assets/README.md).
+
+    Unlike :func:`motorcycle_pair` it needs no optional package: the frames and the ground truth
+    ship with neuflow (``neuflow demo``, the ONNX export's parity check).
+
+    Returns:
+        ``(img0, img1, flow, valid)``: uint8 ``[H, W, 3]`` RGB frames, ground-truth flow float32
+        ``[H, W, 2]`` and its valid mask bool ``[H, W]``.
+    """
+    assets = resources.files("neuflow") / "assets"
+    img0 = read_image(Path(str(assets / "motorcycle_left.png")))
+    img1 = read_image(Path(str(assets / "motorcycle_right.png")))
+    flow, valid = read_flow(Path(str(assets / "motorcycle_flow.png")))
+    return img0, img1, flow, valid
 
 
 def _load() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     try:
         from skimage.data import stereo_motorcycle
     except ImportError as exc:
-        raise MissingFileError("the Motorcycle stereo pair needs scikit-image, which is not installed; "
-                               "install it with: pip install 'neuflow[eval]'") from exc
+        raise MissingDependencyError("the Motorcycle stereo pair needs scikit-image, which is not installed; "
+                                     "install it with: pip install 'neuflow[eval]'") from exc
     left, right, disparity = stereo_motorcycle()
     return left, right, disparity
 

@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any, Union
 
 import numpy as np
 
-from .datasets import FlowDatasetMix, FlyingChairs, FlyingThings3D, HD1K, KittiFlow, Sintel, _verify
+from .datasets import FlowDataset, FlowDatasetMix, verify_str_arg
+from .registry import DATASETS, build
 from .transforms import FlowAugmentor, FlowAugmentParams, SparseFlowAugmentor, SparseFlowAugmentParams
 
 __all__ = ["STAGES", "build_stage_dataset"]
+
+Augmentor = Union[FlowAugmentor, SparseFlowAugmentor]
 
 #: Stage name -> crop size (H, W) of spec 7.3 ("mixed" is the official "sintel" stage).
 STAGES: dict[str, tuple[int, int]] = {"chairs": (384, 512), "things": (384, 768), "mixed": (320, 896),
@@ -21,7 +25,8 @@ def build_stage_dataset(stage: str, root: str | Path, *, crop_size: tuple[int, i
     """The training mixture of a spec 7.3 stage, with its augmentation.
 
     Folders under ``root`` (the official ``datasets/``): ``FlyingChairs_release``,
-    ``FlyingThings3D``, ``Sintel``, ``KITTI``, ``HD1K``.
+    ``FlyingThings3D``, ``Sintel``, ``KITTI``, ``HD1K``, or torchvision's names for them
+    (``FlyingChairs``, ``KittiFlow``, ``hd1k``); see :func:`neuflow.data.registry.resolve_root`.
 
     * ``chairs``: FlyingChairs train, crop 384x512, scale -0.1..1.0, flips.
     * ``things``: Things clean + final (TRAIN, left, both directions), 384x768, -0.4..0.8.
@@ -37,7 +42,7 @@ def build_stage_dataset(stage: str, root: str | Path, *, crop_size: tuple[int, i
             so the filter is off unless asked for.
         seed: seed of the augmentors (each dataset's augmentor gets its own stream).
     """
-    crop = crop_size or STAGES[_verify("stage", stage, tuple(STAGES))]
+    crop = crop_size or STAGES[verify_str_arg("stage", stage, tuple(STAGES))]
     root = Path(root)
     seeds = iter(np.random.SeedSequence(seed).generate_state(8))
 
@@ -48,22 +53,24 @@ def build_stage_dataset(stage: str, root: str | Path, *, crop_size: tuple[int, i
         return SparseFlowAugmentor(SparseFlowAugmentParams(crop, min_scale=lo, max_scale=hi, do_flip=flip),
                                    seed=next(seeds))
 
+    def part(name: str, pass_name: str | None, aug: Augmentor, **options: Any) -> FlowDataset:
+        split = "train" if DATASETS[name].splits else None
+        return build(name, root, split, pass_name, aug, datasets_root=True, **options)  # type: ignore[return-value]
+
     def things(lo: float, hi: float) -> FlowDatasetMix:
         aug = dense(lo, hi)
-        return (FlyingThings3D(root / "FlyingThings3D", "train", "clean", occlusion_filter=occlusion_filter,
-                               augmentor=aug)
-                + FlyingThings3D(root / "FlyingThings3D", "train", "final", occlusion_filter=occlusion_filter,
-                                 augmentor=aug))
+        return (part("things", "clean", aug, occlusion_filter=occlusion_filter)
+                + part("things", "final", aug, occlusion_filter=occlusion_filter))
 
     if stage == "chairs":
-        return 1 * FlyingChairs(root / "FlyingChairs_release", "train", augmentor=dense(-0.1, 1.0))
+        return 1 * part("chairs", None, dense(-0.1, 1.0))
     if stage == "things":
         return things(-0.4, 0.8)
     if stage == "kitti":
-        return 1 * KittiFlow(root / "KITTI", "train", augmentor=sparse(-0.2, 0.4, False))
+        return 1 * part("kitti", None, sparse(-0.2, 0.4, False))
     sintel_aug = dense(-0.2, 0.6)
-    return (40 * Sintel(root / "Sintel", "train", "clean", augmentor=sintel_aug)
-            + 40 * Sintel(root / "Sintel", "train", "final", augmentor=sintel_aug)
-            + 200 * KittiFlow(root / "KITTI", "train", augmentor=sparse(-0.3, 0.5, True))
-            + 10 * HD1K(root / "HD1K", augmentor=sparse(-0.5, 0.2, True))
+    return (40 * part("sintel", "clean", sintel_aug)
+            + 40 * part("sintel", "final", sintel_aug)
+            + 200 * part("kitti", None, sparse(-0.3, 0.5, True))
+            + 10 * part("hd1k", None, sparse(-0.5, 0.2, True))
             + things(-0.2, 0.6))

@@ -90,9 +90,9 @@ class CrossAttention(nn.Module):
         target = torch.cat((_tokens(f1), _tokens(f0)), dim=0)  # [2B, h*w, d]: (f1; f0)
         for layer in self.layers:
             source = layer(source, target)
-            target = torch.cat(source.chunk(2, dim=0)[::-1], dim=0)
-        out0, out1 = self.norm(source).chunk(2, dim=0)
-        return _unflatten(out0, h, w), _unflatten(out1, h, w)
+            target = torch.cat((source[b:], source[:b]), dim=0)  # slices, not chunk(2): torch.export keeps B symbolic
+        out = self.norm(source)
+        return _unflatten(out[:b], h, w), _unflatten(out[b:], h, w)
 
 
 class FlowAttention(nn.Module):

@@ -4,7 +4,7 @@ convex upsampling to full resolution."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Callable
 
 import torch
 import torch.nn as nn
@@ -13,15 +13,14 @@ from torch import Tensor
 
 from .._checks import check_image_pair
 from ..errors import InputError
+from ..options import MODEL_OUTPUTS, ModelOutput, PadMode, check_choice
 from .attention import CrossAttention, FlowAttention
 from .backbone import Backbone, ConvBlock, as_conv_input
 from .geometry import bilinear_warp
 from .matching import global_correlation_softmax
-from .padding import Padding, PadMode
+from .padding import Padding
 from .refine import Refine
 from .upsample import ConvexUpsampler
-
-Output = Literal["full", "s8", "both", "all"]
 
 _IMAGENET_MEAN = (0.485, 0.456, 0.406)
 _IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -119,7 +118,8 @@ class NeuFlow(nn.Module):
         """The convex upsampler's features of a prepared image 0."""
         return self.conv_s8(as_conv_input(x, self.conv_s8.conv1))
 
-    def encode(self, img: Tensor, *, padding: PadMode = "sintel", context: bool = True) -> FrameFeatures:
+    def encode(self, img: Tensor, *, padding: PadMode = "sintel", context: bool = True,
+               check: bool = True) -> FrameFeatures:
         """Run the per-frame part of the network (backbone, and the upsampler's context features).
 
         Args:
@@ -127,20 +127,22 @@ class NeuFlow(nn.Module):
             padding: "sintel" (even split) or "kitti" (bottom) replicate padding to a multiple of 16.
             context: also compute the convex upsampler's features (needed when this frame is image 0
                 of a pair whose full-resolution flow is wanted).
-        """
-        check_image_pair(img, img)
-        return self._encode(img, padding=padding, context=context)
+            check: validate ``img`` first (the default). ``False`` skips the boundary check, for
+                callers that checked already or that trace the network into a graph (OpenVINO).
 
-    def _encode(self, img: Tensor, *, padding: PadMode, context: bool) -> FrameFeatures:
+        Returns:
+            :class:`FrameFeatures` of the padded frame.
+        """
+        if check:
+            check_image_pair(img, img)
         pad = Padding.for_size(img.shape[-2], img.shape[-1], mode=padding)
         x = self._prepare(img, pad)
         s8, s16 = self.backbone(x)
         return FrameFeatures(s8=s8, s16=s16, context=self._context(x) if context else None, padding=pad)
 
-    def decode(self, frame0: FrameFeatures, frame1: FrameFeatures, *, output: Output = "full") -> list[Tensor]:
+    def decode(self, frame0: FrameFeatures, frame1: FrameFeatures, *, output: ModelOutput = "full") -> list[Tensor]:
         """Flow from the features of two frames; see :meth:`forward` for ``output``."""
-        if output not in ("full", "s8", "both", "all"):
-            raise InputError(f"output must be 'full', 's8', 'both' or 'all', got {output!r}")
+        check_choice("output", output, MODEL_OUTPUTS)
         if frame0.s8.shape != frame1.s8.shape or frame0.padding != frame1.padding:
             raise InputError(f"the two frames have different sizes: features {list(frame0.s8.shape)} "
                              f"and {list(frame1.s8.shape)}")
@@ -178,7 +180,7 @@ class NeuFlow(nn.Module):
 
     # ---------------------------------------------------------------- forward
 
-    def forward(self, img0: Tensor, img1: Tensor, *, output: Output = "full",
+    def forward(self, img0: Tensor, img1: Tensor, *, output: ModelOutput = "full",
                 padding: PadMode = "sintel") -> list[Tensor]:
         """Optical flow from ``img0`` to ``img1``.
 
@@ -206,8 +208,8 @@ class NeuFlow(nn.Module):
         if self.training:
             # The official model runs the backbone on each image separately, so that BatchNorm's
             # batch statistics are computed per image set; keep that in training.
-            frame0 = self._encode(img0, padding=padding, context=output != "s8")
-            frame1 = self._encode(img1, padding=padding, context=False)
+            frame0 = self.encode(img0, padding=padding, context=output != "s8", check=False)
+            frame1 = self.encode(img1, padding=padding, context=False, check=False)
         else:
             # In eval mode BatchNorm uses running statistics, so one backbone call on both images
             # gives the same result with larger, faster convolutions.
@@ -231,3 +233,21 @@ def neuflow_test(**overrides) -> NeuFlow:
     dims = dict(feature_dim=14, refine_width=16, refine_layers=1)
     dims.update(overrides)
     return NeuFlow(**dims)
+
+
+#: The named variants, by canonical name (training configs' ``model.variant``, ``neuflow bench --model``).
+VARIANTS: dict[str, Callable[..., NeuFlow]] = {"neuflow_v1": neuflow_v1, "neuflow_test": neuflow_test}
+#: Other accepted spellings of a variant name.
+VARIANT_ALIASES: dict[str, str] = {"neuflow": "neuflow_v1"}
+
+
+def build_variant(name: str, **overrides) -> NeuFlow:
+    """The variant called ``name`` (a key of :data:`VARIANTS`, or an alias such as ``"neuflow"``).
+
+    Example:
+        >>> build_variant("neuflow_test").config["feature_dim"]
+        14
+    """
+    canonical = VARIANT_ALIASES.get(name, name) if isinstance(name, str) else name
+    check_choice("model variant", canonical, tuple(VARIANTS))
+    return VARIANTS[canonical](**overrides)

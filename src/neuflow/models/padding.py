@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import torch.nn.functional as F
 from torch import Tensor
 
-PadMode = Literal["sintel", "kitti"]
+from ..options import PADDINGS, PadMode, check_choice
 
 
 @dataclass(frozen=True)
@@ -26,9 +25,11 @@ class Padding:
 
         ``"sintel"`` splits it evenly with the odd pixel at the bottom/right; ``"kitti"``
         splits the width evenly and puts all height padding at the bottom.
+
+        Raises:
+            InputError: ``mode`` is not one of :data:`neuflow.options.PADDINGS`.
         """
-        if mode not in ("sintel", "kitti"):
-            raise ValueError(f"padding mode must be 'sintel' or 'kitti', got {mode!r}")
+        check_choice("padding mode", mode, PADDINGS)
         ph = (-height) % divisor
         pw = (-width) % divisor
         left, right = pw // 2, pw - pw // 2

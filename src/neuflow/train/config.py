@@ -2,7 +2,8 @@
 
 A configuration file mirrors :class:`TrainConfig`; every key is optional and unknown keys are
 errors. Command-line overrides use dotted paths, ``optim.lr=2e-4`` or ``data.crop=[256,320]``;
-their values are parsed as YAML and then converted to the field's type.
+their values are parsed as YAML and then converted to the field's type (by the converter of
+:mod:`neuflow.configs`, which the data configs use too).
 
 Example:
     >>> cfg = load_config(None, ["optim.lr=2e-4", "max_steps=10"])
@@ -13,19 +14,17 @@ Example:
 from __future__ import annotations
 
 import copy
-import dataclasses
 import os
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Mapping, Sequence
 
 import yaml
 
+from .._bounded import check_tree_size
+from ..configs import from_mapping, parse_override, set_dotted, to_plain, yaml_problem
 from ..errors import FileFormatError, InputError, MissingFileError
-
-Precision = Literal["fp32", "bf16", "fp16"]
+from ..options import ComputePrecision as Precision
 BatchNormMode = Literal["batch", "frozen", "sync"]
 ScheduleKind = Literal["onecycle", "step", "constant"]
 
@@ -54,9 +53,9 @@ class MixturePart:
         dataset: ``"chairs"``, ``"things"``, ``"sintel"``, ``"kitti"``, ``"hd1k"``, ``"folder"``
             (:class:`neuflow.data.datasets.FolderFlowDataset`) or ``"synthetic"``.
         times: repetitions in the mixture (the official mix uses 40x Sintel, 200x KITTI...).
-        path: its folder (default: the official folder name under ``data.root``; needed for
-            ``folder``).
-        pass_name: ``"clean"`` or ``"final"`` (things, sintel).
+        path: its folder, or a folder holding it (default: its official or torchvision folder
+            name under ``data.root``; needed for ``folder``).
+        pass_name: ``"clean"``, ``"final"`` or ``"both"`` (things, sintel).
         scale: log2 scale range of the augmentation.
         flip: random flips.
         length: ``synthetic`` only: number of scenes.
@@ -65,7 +64,7 @@ class MixturePart:
     dataset: Literal["chairs", "things", "sintel", "kitti", "hd1k", "folder", "synthetic"]
     times: int = 1
     path: str | None = None
-    pass_name: Literal["clean", "final"] = "clean"
+    pass_name: Literal["clean", "final", "both"] = "clean"
     scale: tuple[float, float] = (-0.2, 0.6)
     flip: bool = True
     length: int = 10_000
@@ -241,6 +240,8 @@ def _validate(cfg: TrainConfig) -> None:
     for name, value in positive.items():
         if value < 1:
             raise InputError(f"config {name} must be >= 1, got {value}")
+    if cfg.threads is not None and cfg.threads < 1:
+        raise InputError(f"config threads must be >= 1 or null (torch's default), got {cfg.threads}")
     if cfg.stop_after_steps is not None and cfg.stop_after_steps < 1:
         raise InputError(f"config stop_after_steps must be >= 1 or null, got {cfg.stop_after_steps}")
     if cfg.data.sample_retries < 0:
@@ -253,7 +254,9 @@ def _validate(cfg: TrainConfig) -> None:
     if (cfg.data.source == "mixture") != bool(cfg.data.mixture):
         raise InputError("config data.mixture lists the parts of data.source 'mixture' (and only then); got source "
                          f"{cfg.data.source!r} with {len(cfg.data.mixture)} mixture parts")
-    if cfg.optim.lr <= 0:
+    if cfg.max_minutes is not None and not 0 < cfg.max_minutes < float("inf"):
+        raise InputError(f"config max_minutes must be a positive number or null, got {cfg.max_minutes}")
+    if not 0 < cfg.optim.lr < float("inf"):
         raise InputError(f"config optim.lr must be > 0, got {cfg.optim.lr}")
     if len(cfg.loss.weights) != 2:
         raise InputError(f"config loss.weights needs 2 weights (bilinear 1/8 flow, convex flow), "
@@ -263,136 +266,22 @@ def _validate(cfg: TrainConfig) -> None:
                          f"got {list(cfg.loss.s16_weights)}")
     if not cfg.loss.match_weight >= 0:
         raise InputError(f"config loss.match_weight must be >= 0, got {cfg.loss.match_weight}")
-    known_sets = ("synthetic", "motorcycle", "chairs", "things", "sintel", "kitti")
+    from ..data.registry import VALIDATION
+
+    known_sets = ("synthetic", "motorcycle", *VALIDATION)
     for name in cfg.val.sets:
         if name not in known_sets:
             raise InputError(f"config val.sets: unknown set {name!r}; known: {', '.join(known_sets)}")
 
 
-# ------------------------------------------------------------------------------------ conversion
-
-def _convert(value: Any, tp: Any, where: str) -> Any:
-    """Convert a YAML value to the annotated type ``tp`` (raise InputError naming ``where``)."""
-    origin = typing.get_origin(tp)
-    if tp is Any:
-        return value
-    if origin in (typing.Union, types.UnionType):
-        options = typing.get_args(tp)
-        if value is None and type(None) in options:
-            return None
-        errors = []
-        for option in options:
-            if option is type(None):
-                continue
-            try:
-                return _convert(value, option, where)
-            except InputError as exc:
-                errors.append(str(exc))
-        raise InputError(errors[0] if errors else f"{where}: cannot convert {value!r}")
-    if origin is Literal:
-        choices = typing.get_args(tp)
-        if value not in choices:
-            raise InputError(f"{where} must be one of {', '.join(map(repr, choices))}, got {value!r}")
-        return value
-    if dataclasses.is_dataclass(tp):
-        if not isinstance(value, Mapping):
-            raise InputError(f"{where} must be a mapping of {tp.__name__} fields, got {value!r}")
-        return _build(tp, value, where)
-    if origin is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(value, (list, tuple)):
-            raise InputError(f"{where} must be a list, got {value!r}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise InputError(f"{where} must have {len(args)} entries, got {list(value)}")
-        return tuple(_convert(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
-    if origin is dict:
-        if not isinstance(value, Mapping):
-            raise InputError(f"{where} must be a mapping, got {value!r}")
-        return dict(value)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise InputError(f"{where} must be true or false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise InputError(f"{where} must be an integer, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, bool):
-            raise InputError(f"{where} must be a number, got {value!r}")
-        try:
-            return float(value)  # YAML 1.1 reads "2e-4" as a string
-        except (TypeError, ValueError):
-            raise InputError(f"{where} must be a number, got {value!r}") from None
-    if tp is str:
-        if not isinstance(value, str):
-            raise InputError(f"{where} must be a string, got {value!r}")
-        return value
-    raise InputError(f"{where}: unsupported config type {tp}")
-
-
-def _build(cls: type, values: Mapping[str, Any], where: str) -> Any:
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    unknown = [k for k in values if k not in names]
-    if unknown:
-        prefix = f"{where}." if where else ""
-        raise InputError(f"unknown config key {prefix}{unknown[0]}; known keys{' of ' + where if where else ''}: "
-                         f"{', '.join(names)}")
-    kwargs = {k: _convert(v, hints[k], f"{where}.{k}" if where else k) for k, v in values.items()}
-    return cls(**kwargs)
-
-
 def config_from_dict(values: Mapping[str, Any]) -> TrainConfig:
     """Build a :class:`TrainConfig` from a nested mapping (missing keys take their defaults)."""
-    return _build(TrainConfig, values, "")
+    return from_mapping(TrainConfig, values, "")
 
 
 def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
     """Plain nested dict (lists for tuples) that :func:`config_from_dict` reads back."""
-
-    def plain(obj: Any) -> Any:
-        if isinstance(obj, (list, tuple)):
-            return [plain(v) for v in obj]
-        if isinstance(obj, dict):
-            return {k: plain(v) for k, v in obj.items()}
-        return obj
-
-    return plain(dataclasses.asdict(cfg))
-
-
-def _set_dotted(tree: dict[str, Any], key: str, value: Any) -> None:
-    parts = key.split(".")
-    node = tree
-    for part in parts[:-1]:
-        child = node.setdefault(part, {})
-        if not isinstance(child, dict):
-            raise InputError(f"override {key}: {part} is not a section")
-        node = child
-    node[parts[-1]] = value
-
-
-def _yaml_problem(exc: yaml.YAMLError) -> str:
-    """PyYAML's error in one line: the problem and where (its message draws a multi-line caret picture)."""
-    problem = getattr(exc, "problem", None)
-    mark = getattr(exc, "problem_mark", None)
-    if problem and mark is not None:
-        return f"{problem} (line {mark.line + 1}, column {mark.column + 1})"
-    return " ".join(str(exc).split())
-
-
-def parse_override(text: str) -> tuple[str, Any]:
-    """``"optim.lr=2e-4"`` -> ``("optim.lr", "2e-4")``; the value is parsed as YAML."""
-    key, sep, raw = text.partition("=")
-    if not sep or not key.strip():
-        raise InputError(f"override {text!r} must look like section.key=value (e.g. optim.lr=2e-4)")
-    try:
-        value = yaml.safe_load(raw) if raw.strip() else None
-    except yaml.YAMLError as exc:
-        raise InputError(f"override {text!r}: value is not valid YAML: {_yaml_problem(exc)}") from None
-    return key.strip(), value
+    return to_plain(cfg)
 
 
 def load_config(path: str | os.PathLike | None, overrides: Sequence[str] = ()) -> TrainConfig:
@@ -409,11 +298,17 @@ def load_config(path: str | os.PathLike | None, overrides: Sequence[str] = ()) -
         if not path.is_file():
             raise MissingFileError(f"config file not found: {path}")
         try:
-            loaded = yaml.safe_load(path.read_text())
+            loaded = yaml.safe_load(path.read_text(encoding="utf-8"))
         except yaml.YAMLError as exc:
-            raise FileFormatError(f"{path} is not valid YAML: {_yaml_problem(exc)}") from None
+            raise FileFormatError(f"{path} is not valid YAML: {yaml_problem(exc)}") from None
+        except UnicodeDecodeError as exc:
+            raise FileFormatError(f"{path} is not a UTF-8 text file (byte {exc.start}): expected a YAML config") from None
+        except RecursionError:
+            raise FileFormatError(f"{path} is not a usable YAML config: nested too deeply") from None
         if loaded is not None and not isinstance(loaded, dict):
             raise FileFormatError(f"{path} must hold a YAML mapping of config sections, got {type(loaded).__name__}")
+        # aliases nested in aliases expand exponentially: refuse before anything walks or prints the tree
+        check_tree_size(loaded, str(path), FileFormatError)
         tree = loaded or {}
     try:
         return apply_overrides(tree, overrides)
@@ -423,10 +318,13 @@ def load_config(path: str | os.PathLike | None, overrides: Sequence[str] = ()) -
 
 def apply_overrides(tree: Mapping[str, Any], overrides: Sequence[str] = ()) -> TrainConfig:
     """A :class:`TrainConfig` from a nested mapping (e.g. a checkpoint's config) and ``key=value`` overrides."""
+    if not isinstance(tree, Mapping):
+        raise InputError(f"a config must be a mapping of sections, got {type(tree).__name__}")
+    check_tree_size(tree, "the config", InputError)  # e.g. a checkpoint's stored config: never expand a bomb
     tree = copy.deepcopy(dict(tree))
     for text in overrides:
         key, value = parse_override(text)
-        _set_dotted(tree, key, value)
+        set_dotted(tree, key, value)
     return config_from_dict(tree)
 
 

@@ -27,8 +27,9 @@ import torch
 from torch import Tensor
 from torch.utils.data import ConcatDataset, DataLoader, Dataset, Sampler, default_collate
 
+from ..configs import from_mapping
 from ..errors import InputError, NeuFlowError
-from .config import DataConfig, MixturePart, ValConfig, _build
+from .config import DataConfig, MixturePart, ValConfig
 
 
 def _sample_seed(seed: int, k: int) -> int:
@@ -177,7 +178,7 @@ def synthetic_config(cfg: DataConfig) -> Any:
     """The generator's :class:`~neuflow.data.synthetic.SyntheticConfig` with ``data.synthetic`` overrides."""
     from ..data.synthetic import SyntheticConfig
 
-    return _build(SyntheticConfig, cfg.synthetic, "data.synthetic")
+    return from_mapping(SyntheticConfig, cfg.synthetic, "data.synthetic")
 
 
 class PerSampleAugmentor:
@@ -205,34 +206,25 @@ def _seed_augmentors_per_sample(dataset: Any) -> Any:
     return dataset
 
 
-_FOLDERS = {"chairs": "FlyingChairs_release", "things": "FlyingThings3D", "sintel": "Sintel", "kitti": "KITTI",
-            "hd1k": "HD1K"}
-
-
 def _mixture_part(part: MixturePart, cfg: DataConfig, seed: int) -> Dataset:
-    from pathlib import Path
-
-    from ..data import datasets as d
-    from ..data.synthetic import SyntheticFlowDataset
+    from ..data import registry
     from ..data.transforms import FlowAugmentor, FlowAugmentParams, SparseFlowAugmentor, SparseFlowAugmentParams
 
     if part.dataset == "synthetic":
-        return SyntheticFlowDataset(part.length, size=cfg.crop, seed=seed, config=synthetic_config(cfg))
+        return registry.build("synthetic", count=part.length, size=cfg.crop, seed=seed,
+                              synthetic_config=synthetic_config(cfg))
     if part.path is None and part.dataset == "folder":
         raise InputError("config data.mixture: a 'folder' part needs path: (the folder holding images/ and flow/)")
-    root = Path(part.path) if part.path is not None else Path(cfg.root) / _FOLDERS[part.dataset]
+    info = registry.dataset_info(part.dataset)
     lo, hi = part.scale
-    cls = d.DATASETS[part.dataset]
-    if cls.sparse:
+    if info.sparse:
         aug: Any = SparseFlowAugmentor(SparseFlowAugmentParams(cfg.crop, min_scale=lo, max_scale=hi,
                                                                do_flip=part.flip), seed=seed)
     else:
         aug = FlowAugmentor(FlowAugmentParams(cfg.crop, min_scale=lo, max_scale=hi, do_flip=part.flip), seed=seed)
-    if part.dataset == "chairs" or part.dataset == "kitti":
-        return cls(root, "train", augmentor=aug)
-    if part.dataset in ("things", "sintel"):
-        return cls(root, "train", part.pass_name, augmentor=aug)
-    return cls(root, augmentor=aug)
+    # path: the dataset's folder (or one holding it); else its folder under data.root
+    return registry.build(part.dataset, part.path or cfg.root, "train" if info.splits else None,
+                          part.pass_name if info.passes else None, aug, datasets_root=part.path is None)
 
 
 def build_train_dataset(cfg: DataConfig) -> Dataset:
@@ -284,45 +276,27 @@ class _Capped(Dataset):
         return _describe(self.dataset, index)
 
 
-def _official_val_set(name: str, root: str) -> Any:
-    """The official validation sets: Chairs val, Things TEST clean, Sintel train final, KITTI train."""
-    from pathlib import Path
-
-    from ..data import datasets as d
-
-    base = Path(root)
-    if name == "chairs":
-        return d.FlyingChairs(base / "FlyingChairs_release", "val")
-    if name == "things":
-        return d.FlyingThings3D(base / "FlyingThings3D", "test", "clean", directions=("into_future",))
-    if name == "sintel":
-        return d.Sintel(base / "Sintel", "train", "final")
-    return d.KittiFlow(base / "KITTI", "train")
-
-
 def build_val_sets(cfg: ValConfig, data: DataConfig) -> dict[str, tuple[Any, dict[str, Any]]]:
     """Validation sets by name -> ``(dataset, evaluate kwargs)``.
 
     ``synthetic`` is the generator's held-out ``"val"`` split (seed ``val.synthetic_seed``);
     ``motorcycle`` the full-size Middlebury pair; the others come from ``data.root``.
     """
+    from ..data import registry
+
     sets: dict[str, tuple[Any, dict[str, Any]]] = {}
     for name in cfg.sets:
         if name == "synthetic":
-            from ..data.synthetic import SyntheticFlowDataset
-
             # the generator's "val" split: seed streams disjoint from every training sample
-            ds: Any = SyntheticFlowDataset(cfg.synthetic_count, size=cfg.synthetic_size, seed=cfg.synthetic_seed,
-                                           config=synthetic_config(data), split="val")
+            ds: Any = registry.build("synthetic", split="val", count=cfg.synthetic_count, size=cfg.synthetic_size,
+                                     seed=cfg.synthetic_seed, synthetic_config=synthetic_config(data))
             sets[name] = (ds, {"max_flow": 400.0})
         elif name == "motorcycle":
-            from ..data.motorcycle import Motorcycle
-
-            sets[name] = (Motorcycle(scale=1.0), {})
-        else:
-            ds = _official_val_set(name, data.root)
-            kwargs = {"padding": "kitti"} if name == "kitti" else {"max_flow": 400.0} if name == "things" else {}
-            sets[name] = (ds, kwargs)
+            sets[name] = (registry.build("motorcycle"), {})
+        else:  # the official validation sets, by their evaluation protocol
+            protocol = registry.PROTOCOLS[name]
+            ds = registry.build(name, data.root, datasets_root=True, **registry.VALIDATION[name])
+            sets[name] = (ds, {"padding": protocol.padding, "max_flow": protocol.max_flow})
         if cfg.max_images is not None:
             sets[name] = (_Capped(sets[name][0], cfg.max_images), sets[name][1])
     return sets

@@ -6,10 +6,9 @@ import os
 from pathlib import Path
 from typing import Any
 
-from .._fileio import atomic_write_bytes
-from ..checkpoint import load_state_dict_checked, save_weights
-from ..errors import CheckpointError
-from ..models import NeuFlow
+from .._fileio import atomic_write_bytes, check_not_input, same_file
+from ..checkpoint import model_from_config, save_weights
+from ..errors import InputError
 from .state import load_training_checkpoint
 
 
@@ -80,12 +79,13 @@ def export_weights(checkpoint: str | os.PathLike, output: str | os.PathLike, *,
     Returns:
         the ``meta`` dict stored in the weights.
     """
+    check_not_input(output, {"--export": checkpoint}, what="output (-o)")
+    if card is not None:
+        check_not_input(card, {"--export": checkpoint}, what="model card (--card)")
+        if same_file(card, output):
+            raise InputError(f"--card {card} and -o {output} are the same file: give the model card its own path")
     ckpt = load_training_checkpoint(checkpoint)
-    try:
-        model = NeuFlow(**ckpt["model_config"])
-    except TypeError as exc:
-        raise CheckpointError(f"{checkpoint}: bad model_config {ckpt['model_config']}: {exc}") from exc
-    load_state_dict_checked(model, ckpt["model"], source=str(checkpoint))
+    model = model_from_config(ckpt["model_config"], ckpt["model"], source=str(checkpoint))
     meta = weights_meta(ckpt, str(checkpoint))
     save_weights(output, model, meta=meta)
     if card is not None:

@@ -17,20 +17,18 @@ from torch import Tensor
 from torch.nn.parallel import DistributedDataParallel
 
 from ..checkpoint import load_state_dict_checked, read_checkpoint
-from ..errors import InputError
-from ..evaluate import autocast
-from ..models import NeuFlow, neuflow_test, neuflow_v1
+from ..errors import InputError, TrainingError
+from ..models import NeuFlow, build_variant
+from ..precision import autocast
 from . import distributed as dist_utils
 from .config import TrainConfig, config_to_dict, save_config
 from .data import build_loader, build_train_dataset, build_val_sets, next_batch
 from .logger import RunLogger
 from .loss import flow_loss, matching_loss
 from .schedule import build_scheduler
-from .state import (load_training_checkpoint, prune_step_checkpoints, resolve_resume, rng_state,
-                    save_training_checkpoint, set_rng_state, step_checkpoint_path)
+from .state import (list_step_checkpoints, load_training_checkpoint, prune_step_checkpoints, resolve_resume,
+                    rng_state, save_training_checkpoint, set_rng_state, step_checkpoint_path)
 from .validate import validate
-
-_VARIANTS = {"neuflow_v1": neuflow_v1, "neuflow_test": neuflow_test}
 
 
 @dataclass
@@ -43,7 +41,8 @@ class FitResult:
         losses: training loss of every step of this invocation (this rank's batch), in order.
         last_val: latest validation metrics ``{"<set>/<metric>": value}``.
         checkpoint: the last checkpoint written.
-        stopped: why it ended: ``"max_steps"``, ``"stop_after_steps"``, ``"max_minutes"`` or ``"signal"``.
+        stopped: why it ended: ``"max_steps"``, ``"stop_after_steps"``, ``"max_minutes"`` or ``"signal"``;
+            ``"already_finished"`` when the resumed checkpoint was at ``max_steps`` already (nothing done).
         model: the trained network (bare, not wrapped; in train mode).
     """
 
@@ -59,7 +58,7 @@ class FitResult:
 def build_model(cfg: TrainConfig) -> NeuFlow:
     """The configured NeuFlow variant, initialised from ``cfg.seed`` (and ``cfg.init`` weights)."""
     torch.manual_seed(cfg.seed)
-    model = _VARIANTS[cfg.model.variant]()
+    model = build_variant(cfg.model.variant)
     if cfg.init is not None:
         load_state_dict_checked(model, read_checkpoint(cfg.init)["model"], source=str(cfg.init))
     return model
@@ -122,7 +121,7 @@ def _apply_optim_config(optimizer: torch.optim.Optimizer, scheduler: torch.optim
                      betas=cfg.optim.betas, eps=cfg.optim.eps)
 
 
-def fit(cfg: TrainConfig, *, resume: str | os.PathLike | None = None) -> FitResult:
+def fit(cfg: TrainConfig, *, resume: str | os.PathLike | None = None, overwrite: bool = False) -> FitResult:
     """Train (or continue training) as ``cfg`` says; checkpoints and logs go to ``cfg.out_dir``.
 
     Args:
@@ -130,9 +129,18 @@ def fit(cfg: TrainConfig, *, resume: str | os.PathLike | None = None) -> FitResu
         resume: a training checkpoint to continue from exactly (model, optimizer, scheduler, grad
             scaler, RNG states, sampler position), a run folder (its latest checkpoint), or
             ``"auto"`` (the latest checkpoint of ``cfg.out_dir`` if there is one, else a new run).
+        overwrite: start a new run in an ``out_dir`` that already holds one, deleting its step
+            checkpoints and ``best.pt`` and restarting its log. Without it (and without a
+            checkpoint to resume) such a folder is refused, so that no earlier run is lost.
 
     Returns:
-        :class:`FitResult` of this invocation.
+        :class:`FitResult` of this invocation. A resumed checkpoint that is already at
+        ``max_steps`` trains nothing: ``stopped == "already_finished"``.
+
+    Raises:
+        InputError: ``out_dir`` holds a run and neither ``resume`` nor ``overwrite`` was given, or the
+            resumed checkpoint is past ``max_steps``.
+        TrainingError: the loss became NaN or infinite (stopped before that step's update).
 
     Example:
         >>> from neuflow.train import load_config
@@ -142,22 +150,61 @@ def fit(cfg: TrainConfig, *, resume: str | os.PathLike | None = None) -> FitResu
     """
     info = dist_utils.setup(cfg.device)
     try:
-        return _fit(cfg, info, resume)
+        return _fit(cfg, info, resume, overwrite)
     finally:
         dist_utils.teardown(info)
 
 
-def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike | None) -> FitResult:
+def _existing_run(run_dir: Path) -> list[str]:
+    """What of an earlier run ``run_dir`` holds (log, config, checkpoints), as names for a message."""
+    found = [name for name in ("log.jsonl", "config.yaml") if (run_dir / name).exists()]
+    steps = list_step_checkpoints(run_dir)
+    if steps:
+        found.append(f"{len(steps)} step checkpoint(s)")
+    if (run_dir / "checkpoints" / "best.pt").exists():
+        found.append("checkpoints/best.pt")
+    return found
+
+
+def _start_fresh(run_dir: Path, overwrite: bool, is_main: bool) -> None:
+    """Refuse to start a new run over an earlier one, unless ``overwrite`` (then remove its checkpoints)."""
+    found = _existing_run(run_dir)
+    if not found:
+        return
+    if not overwrite:
+        raise InputError(f"out_dir {run_dir} already holds a training run ({', '.join(found)}); a new run would "
+                         "destroy it. Continue it with --resume auto, start over with --overwrite, or pick another "
+                         "folder (--set out_dir=...)")
+    if is_main:
+        for old in [*list_step_checkpoints(run_dir), run_dir / "checkpoints" / "best.pt"]:
+            old.unlink(missing_ok=True)
+
+
+def _check_resume_step(ckpt_path: Path, step: int, max_steps: int) -> None:
+    if step > max_steps:
+        raise InputError(f"--resume {ckpt_path}: the checkpoint is at step {step}, past max_steps {max_steps}; "
+                         f"nothing to train. Raise max_steps (--set max_steps=N, N > {step}) to train further")
+
+
+def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike | None,
+         overwrite: bool = False) -> FitResult:
     _check_precision(cfg, info.device)
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
     run_dir = Path(cfg.out_dir)
     ckpt_path = resolve_resume(resume, run_dir)
     ckpt = load_training_checkpoint(ckpt_path) if ckpt_path is not None else None
+    if ckpt is None:
+        _start_fresh(run_dir, overwrite, info.is_main)
+    else:
+        _check_resume_step(ckpt_path, int(ckpt["step"]), cfg.max_steps)
 
     model = build_model(cfg).to(info.device)
     if ckpt is not None:
         load_state_dict_checked(model, ckpt["model"], source=str(ckpt_path))
+        if int(ckpt["step"]) >= cfg.max_steps:  # == max_steps: this run is complete
+            return FitResult(start_step=int(ckpt["step"]), step=int(ckpt["step"]), checkpoint=ckpt_path,
+                             last_val=dict(ckpt.get("last_val") or {}), stopped="already_finished", model=model)
     if cfg.model.batch_norm == "sync" and info.enabled:
         model = nn.SyncBatchNorm.convert_sync_batchnorm(model)
     net: nn.Module = model
@@ -205,7 +252,7 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
 
     result = FitResult(start_step=step, step=step, last_val=last_val, stopped="error")
     t0 = time.monotonic()
-    window = {"loss": 0.0, "epe": 0.0, "match": 0.0, "n": 0, "t": time.monotonic()}
+    window = {"loss": 0.0, "epe": 0.0, "epe_n": 0, "match": 0.0, "n": 0, "t": time.monotonic()}
     set_train_mode(net, cfg.model.batch_norm)
     aux = any(w != 0 for w in cfg.loss.s16_weights)
     weights = (*cfg.loss.s16_weights, *cfg.loss.weights) if aux else cfg.loss.weights
@@ -235,15 +282,25 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
                 scheduler.step()
                 step += 1
                 loss_value = loss.item()
+                if dist_utils.any_rank(not math.isfinite(loss_value), info):
+                    result.stopped = "non_finite_loss"  # that step's update was skipped (non-finite gradients)
+                    what = "not finite on another process" if math.isfinite(loss_value) else f"{loss_value}"
+                    raise TrainingError(
+                        f"step {step}: the training loss is {what}; training stopped. The last checkpoint "
+                        f"({result.checkpoint or 'none written in this invocation'}) is intact; lower optim.lr or "
+                        "check the data for NaN/inf flow, then --resume it")
                 result.losses.append(loss_value)
                 window["loss"] += loss_value
-                window["epe"] += metrics["epe"] if math.isfinite(metrics["epe"]) else 0.0
+                if math.isfinite(metrics["epe"]):  # NaN when a batch has no valid pixel: not counted as 0
+                    window["epe"] += metrics["epe"]
+                    window["epe_n"] += 1
                 window["n"] += 1
                 window["match"] += metrics.get("match_loss", 0.0)
 
                 if step % cfg.log.every == 0 or step == cfg.max_steps:
                     mean_loss, mean_epe = dist_utils.mean_over_ranks(
-                        [window["loss"] / window["n"], window["epe"] / window["n"]], info)
+                        [window["loss"] / window["n"],
+                         window["epe"] / window["epe_n"] if window["epe_n"] else math.nan], info)
                     now = time.monotonic()
                     speed = window["n"] / max(now - window["t"], 1e-9)
                     if logger is not None:
@@ -256,7 +313,7 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
                                                       if cfg.loss.match_weight > 0 else {})})
                         logger.progress(step, {"loss": f"{mean_loss:.3f}", "epe": f"{mean_epe:.2f}",
                                                "lr": f"{lr:.2e}", "it/s": f"{speed:.2f}"})
-                    window = {"loss": 0.0, "epe": 0.0, "match": 0.0, "n": 0, "t": time.monotonic()}
+                    window = {"loss": 0.0, "epe": 0.0, "epe_n": 0, "match": 0.0, "n": 0, "t": time.monotonic()}
 
                 validated = step % cfg.val.every == 0 or step == cfg.max_steps
                 if validated and logger is not None and val_sets:

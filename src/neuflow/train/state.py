@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from .._bounded import check_tree_size, short_repr
 from .._fileio import atomic_write_bytes
 from ..checkpoint import FORMAT, read_checkpoint
 from ..errors import CheckpointError, MissingFileError
@@ -80,6 +81,13 @@ def load_training_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     if ckpt.get("kind") != "training" or missing:
         raise CheckpointError(f"{path} is not a neuflow training checkpoint (missing {', '.join(missing) or 'kind'}); "
                               "to start a new run from its weights use --init")
+    for key in ("config", "best", "last_val", "sampler"):  # plain values: never expand a reference bomb
+        check_tree_size(ckpt.get(key), f"{path}: its stored {key!r}", CheckpointError)
+    if not isinstance(ckpt["config"], dict):
+        raise CheckpointError(f"{path}: its stored 'config' is a {type(ckpt['config']).__name__}, expected a dict")
+    step = ckpt["step"]
+    if isinstance(step, bool) or not isinstance(step, int) or step < 0:
+        raise CheckpointError(f"{path}: its stored 'step' must be a whole number >= 0, got {short_repr(step)}")
     return ckpt
 
 

@@ -6,8 +6,9 @@ Modules: :mod:`.scene` (scene building, :func:`generate_pair`, :class:`Synthetic
 :mod:`.images` (photograph textures). See docs/data.md for every distribution.
 """
 
-from .scene import (DEFAULT_BACKGROUND_MOTION, DEFAULT_DISPLACEMENT_BINS, SPLITS, MotionConfig, PhotometricConfig,
+from .scene import (DEFAULT_BACKGROUND_MOTION, DEFAULT_DISPLACEMENT_BINS, SPLITS, CameraConfig, MotionConfig,
+                    PhotometricConfig,
                     SyntheticConfig, SyntheticFlowDataset, generate_pair)
 
-__all__ = ["DEFAULT_BACKGROUND_MOTION", "DEFAULT_DISPLACEMENT_BINS", "MotionConfig", "PhotometricConfig",
+__all__ = ["DEFAULT_BACKGROUND_MOTION", "DEFAULT_DISPLACEMENT_BINS", "CameraConfig", "MotionConfig", "PhotometricConfig",
            "SyntheticConfig", "SyntheticFlowDataset", "generate_pair", "SPLITS"]

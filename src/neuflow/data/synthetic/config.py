@@ -122,6 +122,53 @@ DEFAULT_BACKGROUND_MOTION = MotionConfig(rotation_deg=4.0, zoom=0.08, shear=0.03
 
 
 @dataclass(frozen=True)
+class CameraConfig:
+    """A moving pinhole camera over a piecewise-planar scene (used with ``SyntheticConfig.camera_share``).
+
+    Every layer is a plane in front of the camera; one camera motion (rotation ``R``, translation
+    ``t``) moves them all, so layer ``L`` moves by the homography ``K (R + t n_L^T / d_L) K^-1``
+    (plane ``n_L . X = d_L`` in camera-0 coordinates): nearer layers move more (parallax), and
+    forward motion expands the image about the focus of expansion. The translation and rotation are
+    scaled together so that the background's mean displacement is a magnitude drawn from
+    ``SyntheticConfig.background.displacement_bins``; the translation is capped at 40% of the
+    nearest plane's depth.
+
+    Args:
+        focal: (min, max) focal length as a multiple of the image width (uniform).
+        rotation_share: share of the background displacement that comes from rotation rather than
+            translation, as a (min, max) range (uniform).
+        forward_share: probability that the translation is mostly along the optical axis
+            (forward or backward, as a vehicle or a walking robot moves), rather than sideways.
+        roll_deg: largest roll about the optical axis, relative to yaw/pitch (uniform in +-roll_deg).
+        depth: (min, max) depth of the foreground planes relative to the background's (log-uniform),
+            sorted so that layers drawn later are nearer.
+        tilt_deg: largest tilt of a plane's normal away from the optical axis.
+        ground_share: probability that the background is a ground-like plane, tilted 45-70 degrees.
+        independent_share: probability that a foreground layer also moves on its own (an object),
+            with a motion from ``SyntheticConfig.foreground`` composed after the camera's.
+    """
+
+    focal: tuple[float, float] = (0.6, 1.5)
+    rotation_share: tuple[float, float] = (0.0, 0.6)
+    forward_share: float = 0.4
+    roll_deg: float = 2.0
+    depth: tuple[float, float] = (0.2, 0.9)
+    tilt_deg: float = 30.0
+    ground_share: float = 0.3
+    independent_share: float = 0.3
+
+    def __post_init__(self) -> None:
+        _range(self, "focal", 0.1, 10.0)
+        _range(self, "rotation_share", 0.0, 1.0)
+        _number(self, "forward_share", 0, 1)
+        _number(self, "roll_deg", 0, 45)
+        _range(self, "depth", 0.05, 1.0)
+        _number(self, "tilt_deg", 0, 75)
+        _number(self, "ground_share", 0, 1)
+        _number(self, "independent_share", 0, 1)
+
+
+@dataclass(frozen=True)
 class PhotometricConfig:
     """Photometric differences between the two frames (set a field to 0 to turn an effect off).
 
@@ -141,6 +188,12 @@ class PhotometricConfig:
             lighting change, uniform in +-layer_brightness).
         jpeg_prob: probability that each frame is JPEG-compressed, independently.
         jpeg_quality: lowest JPEG quality (uniform in [jpeg_quality, 95]).
+        motion_blur_prob: probability that both frames are motion-blurred: each is the mean of 5
+            renders of the scene spread over an exposure (a share of the frame interval, uniform in
+            [0.1, 1] times ``motion_blur_exposure``), centred on the frame's own time, so every
+            layer smears along its own motion and occlusions stay right. The flow is the flow at the
+            centre of the exposures.
+        motion_blur_exposure: largest exposure, as a share of the frame interval.
     """
 
     brightness: float = 0.2
@@ -155,18 +208,21 @@ class PhotometricConfig:
     layer_brightness: float = 0.05
     jpeg_prob: float = 0.1
     jpeg_quality: float = 50.0
+    motion_blur_prob: float = 0.0
+    motion_blur_exposure: float = 0.5
 
     def __post_init__(self) -> None:
         for name, high in (("brightness", 0.9), ("colour", 0.9), ("gamma", 1.0), ("noise_prob", 1.0),
                            ("noise_std", 50.0), ("blur_prob", 1.0), ("blur_sigma", 10.0), ("fog_prob", 1.0),
-                           ("fog_density", 1.0), ("layer_brightness", 0.5), ("jpeg_prob", 1.0)):
+                           ("fog_density", 1.0), ("layer_brightness", 0.5), ("jpeg_prob", 1.0),
+                           ("motion_blur_prob", 1.0), ("motion_blur_exposure", 1.0)):
             _number(self, name, 0.0, high)
         _number(self, "jpeg_quality", 1.0, 95.0)
 
     @classmethod
     def none(cls) -> PhotometricConfig:
         """No photometric difference at all: frame 1 is frame 0's scene, moved."""
-        return cls(**{f.name: 0.0 for f in fields(cls) if f.name != "jpeg_quality"})
+        return cls(**{f.name: 0.0 for f in fields(cls) if f.name not in ("jpeg_quality", "motion_blur_exposure")})
 
 
 @dataclass(frozen=True)
@@ -194,6 +250,10 @@ class SyntheticConfig:
         stereo_share: probability that a scene moves like a rectified stereo pair: every layer
             shifts horizontally in one direction, nearer (later) layers by more, with a small
             horizontal slant and no vertical motion.
+        camera_share: probability that a (non-stereo) scene is seen by a moving camera: every
+            layer is a plane and moves by the homography of one camera motion (see
+            :class:`CameraConfig`), instead of each layer moving on its own.
+        camera: the camera motion and scene geometry of those scenes.
         photometric: photometric differences between the frames.
 
     Example:
@@ -214,6 +274,8 @@ class SyntheticConfig:
     background: MotionConfig = DEFAULT_BACKGROUND_MOTION
     foreground: MotionConfig = field(default_factory=MotionConfig)
     stereo_share: float = 0.3
+    camera_share: float = 0.0
+    camera: CameraConfig = field(default_factory=CameraConfig)
     photometric: PhotometricConfig = field(default_factory=PhotometricConfig)
 
     def __post_init__(self) -> None:
@@ -229,7 +291,8 @@ class SyntheticConfig:
         _number(self, "shared_texture_share", 0, 1)
         _number(self, "defocus_share", 0, 1)
         _number(self, "stereo_share", 0, 1)
-        for name, cls in (("background", MotionConfig), ("foreground", MotionConfig),
+        _number(self, "camera_share", 0, 1)
+        for name, cls in (("background", MotionConfig), ("foreground", MotionConfig), ("camera", CameraConfig),
                           ("photometric", PhotometricConfig)):
             if not isinstance(getattr(self, name), cls):
                 _fail(self, name, f"a {cls.__name__}", getattr(self, name))

@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ...errors import FileFormatError, MissingFileError
+from ...errors import FileFormatError, MissingDependencyError, MissingFileError
 
 #: Image suffixes read from a user texture folder.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".bmp", ".webp", ".tif", ".tiff")
@@ -31,7 +31,8 @@ def list_images(folder: str) -> tuple[str, ...]:
     """Sorted image files directly in ``folder`` (cached per process)."""
     path = Path(folder)
     if not path.is_dir():
-        raise MissingFileError(f"texture image folder {folder!r} does not exist or is not a folder")
+        raise MissingFileError(f"texture image folder {folder!r} does not exist or is not a folder (the project's "
+                               "photograph library is built by training/textures/get.sh)")
     files = tuple(sorted(str(p) for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES))
     if not files:
         raise MissingFileError(f"texture image folder {folder!r} holds no images "
@@ -49,8 +50,8 @@ def _read_skimage(name: str) -> np.ndarray:
     try:
         import skimage.data
     except ImportError as exc:
-        raise MissingFileError("builtin_images=True needs scikit-image, which is not installed; install it with: "
-                               "pip install 'neuflow[eval]' (or set builtin_images=False)") from exc
+        raise MissingDependencyError("builtin_images=True needs scikit-image, which is not installed; install it "
+                                     "with: pip install 'neuflow[eval]' (or set builtin_images=False)") from exc
     img = np.asarray(getattr(skimage.data, name)())
     if img.dtype != np.uint8:
         img = cv2.normalize(img.astype(np.float32), None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
@@ -74,25 +75,38 @@ def _load(key: str) -> np.ndarray:
 
 
 def image_texture(rng: np.random.Generator, h: int, w: int, sources: tuple[str, ...]) -> np.ndarray:
-    """A random crop of a random image of ``sources``, resized to uint8 RGBA ``[h, w, 4]`` (alpha 255).
+    """A random view of a random image of ``sources``, as uint8 RGBA ``[h, w, 4]`` (alpha 255).
 
-    The crop covers 30-100% of the largest crop of the image's aspect, is flipped half the time,
-    and its colour channels are re-weighted half the time (grey images get a tint).
+    The view is a similarity transform of the photograph: a random centre, a rotation uniform in
+    +-30 degrees (upright, as photographs mostly are, half the time), a scale that makes the view
+    cover 25-100% of the image's short side (log-uniform; at most 2x magnification), and a
+    horizontal flip half the time; borders reflect. Then, half the time each: per-channel gains in
+    0.7-1.3 (grey images get a tint), a saturation change in 0.6-1.4 and a gamma in 0.7-1.4.
     """
     img = _load(sources[int(rng.integers(0, len(sources)))])
     ih, iw = img.shape[:2]
-    scale = rng.uniform(0.3, 1.0) * min(ih / h, iw / w)
-    ch, cw = max(2, min(ih, int(round(h * scale)))), max(2, min(iw, int(round(w * scale))))
-    y0, x0 = int(rng.integers(0, ih - ch + 1)), int(rng.integers(0, iw - cw + 1))
-    crop = cv2.resize(img[y0:y0 + ch, x0:x0 + cw], (w, h),
-                      interpolation=cv2.INTER_AREA if scale > 1 else cv2.INTER_LINEAR)
+    cover = np.exp(rng.uniform(np.log(0.25), 0.0))            # share of the short side that the view spans
+    zoom = min(2.0, min(w, h) / (cover * min(ih, iw)))        # output pixels per image pixel
+    angle = rng.uniform(-30, 30) if rng.random() < 0.5 else 0.0
+    cx, cy = rng.uniform(0.2, 0.8) * (iw - 1), rng.uniform(0.2, 0.8) * (ih - 1)
+    m = cv2.getRotationMatrix2D((cx, cy), angle, zoom)        # image -> view, about the centre
+    m[:, 2] += np.array([(w - 1) / 2 - cx, (h - 1) / 2 - cy])
+    flags = cv2.INTER_AREA if zoom < 0.5 and angle == 0 else cv2.INTER_LINEAR
+    if zoom < 0.5:  # pre-shrink, so that the linear warp does not alias
+        small = cv2.resize(img, None, fx=2 * zoom, fy=2 * zoom, interpolation=cv2.INTER_AREA)
+        m = m @ np.array([[1 / (2 * zoom), 0, 0], [0, 1 / (2 * zoom), 0], [0, 0, 1]])
+        img, flags = small, cv2.INTER_LINEAR
+    view = cv2.warpAffine(img, m, (w, h), flags=flags, borderMode=cv2.BORDER_REFLECT_101)
     if rng.random() < 0.5:
-        crop = crop[:, ::-1]
-    rgba = cv2.cvtColor(crop, cv2.COLOR_RGB2RGBA)
-    if rng.random() < 0.5:
-        lut = np.empty((256, 1, 4), np.uint8)
-        gains = rng.uniform(0.7, 1.3, 3)
-        lut[:, 0, :3] = np.clip(np.rint(np.arange(256)[:, None] * gains), 0, 255)
-        lut[:, 0, 3] = np.arange(256)
-        rgba = cv2.LUT(rgba, lut)
-    return rgba
+        view = view[:, ::-1]
+    levels = np.arange(256, dtype=np.float64)[:, None] / 255.0
+    gains = rng.uniform(0.7, 1.3, 3) if rng.random() < 0.5 else np.ones(3)
+    gamma = rng.uniform(0.7, 1.4) if rng.random() < 0.5 else 1.0
+    saturation = rng.uniform(0.6, 1.4) if rng.random() < 0.5 else 1.0
+    if saturation != 1.0:
+        grey = cv2.cvtColor(cv2.cvtColor(view, cv2.COLOR_RGB2GRAY), cv2.COLOR_GRAY2RGB)
+        view = cv2.addWeighted(view, saturation, grey, 1.0 - saturation, 0.0)
+    lut = np.empty((256, 1, 4), np.uint8)
+    lut[:, 0, :3] = np.clip(np.rint(255.0 * levels ** gamma * gains[None, :]), 0, 255)
+    lut[:, 0, 3] = np.arange(256)
+    return cv2.LUT(cv2.cvtColor(np.ascontiguousarray(view), cv2.COLOR_RGB2RGBA), lut)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .config import SHAPES, MotionConfig, PhotometricConfig
+from .config import SHAPES, CameraConfig, MotionConfig, PhotometricConfig
 from .textures import NOISE_BANK_STD, gaussian_noise_u8, pyramid_noise
 
 
@@ -109,6 +109,70 @@ def stereo_motions(rng: np.random.Generator, bins: tuple[tuple[float, float, flo
         m[0, :] = [1 + sign * gx, sign * gy, sign * (d - gx * w / 2 - gy * h / 2)]
         motions.append(m)
     return motions
+
+
+def _rotation(axis_angle: np.ndarray) -> np.ndarray:
+    """Rotation matrix of an axis-angle vector (radians), by Rodrigues' formula (``cv2.Rodrigues``)."""
+    return cv2.Rodrigues(np.asarray(axis_angle, np.float64).reshape(3, 1))[0]
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / max(float(np.linalg.norm(v)), 1e-12)
+
+
+def camera_motions(rng: np.random.Generator, cfg: CameraConfig, magnitude: float, n: int,
+                   image_size: tuple[int, int]) -> list[np.ndarray]:
+    """The homographies (3x3, frame 0 -> frame 1) of ``n`` planes seen by one moving camera.
+
+    Plane 0 is the background (depth 1); planes 1..n-1 are nearer, in the order they are drawn
+    (back to front). See :class:`CameraConfig`. The background's mean displacement over the frame
+    is about ``magnitude`` pixels (less where the translation cap binds).
+    """
+    h, w = image_size
+    f = w * rng.uniform(*cfg.focal)
+    k = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]])
+    k_inv = np.linalg.inv(k)
+    # Plane normals (pointing away from the camera) and depths.
+    normals, depths = [], [1.0]
+    if rng.random() < cfg.ground_share:  # a floor or a road: the normal tilts towards +y (down in the image)
+        tilt = np.deg2rad(rng.uniform(45, 70))
+        normals.append(np.array([rng.uniform(-0.1, 0.1), np.sin(tilt), np.cos(tilt)]))
+    else:
+        normals.append(np.array([*np.tan(np.deg2rad(cfg.tilt_deg)) * rng.uniform(-1, 1, 2) * 0.5, 1.0]))
+    lo, hi = np.log(cfg.depth)
+    depths += sorted(np.exp(rng.uniform(lo, hi, n - 1)).tolist(), reverse=True)
+    for _ in range(n - 1):
+        tilt = np.tan(np.deg2rad(cfg.tilt_deg)) * rng.random()
+        angle = rng.uniform(0, 2 * np.pi)
+        normals.append(np.array([tilt * np.cos(angle), tilt * np.sin(angle), 1.0]))
+    normals = [_unit(v) for v in normals]
+    # Camera motion directions: translation and rotation, before scaling.
+    if rng.random() < cfg.forward_share:
+        t_dir = _unit(np.array([*rng.normal(0, 0.25, 2), rng.choice([-1.0, 1.0])]))
+    else:
+        t_dir = _unit(np.array([*rng.normal(0, 1, 2), rng.normal(0, 0.3)]))
+    r_dir = np.array([*rng.normal(0, 1, 2), 0.0])
+    r_dir = _unit(r_dir) * np.deg2rad(1.0)  # 1 degree of yaw/pitch
+    r_dir[2] = np.deg2rad(rng.uniform(-cfg.roll_deg, cfg.roll_deg)) * 0.5
+    share = rng.uniform(*cfg.rotation_share)
+    grid = np.stack(np.meshgrid(np.linspace(0, w - 1, 5), np.linspace(0, h - 1, 5)), -1).reshape(-1, 2)
+    points = np.concatenate([grid, np.ones((len(grid), 1))], 1).T  # [3, 25]
+
+    def homography(r: np.ndarray, t: np.ndarray, normal: np.ndarray, depth: float) -> np.ndarray:
+        return k @ (_rotation(r) + np.outer(t, normal) / depth) @ k_inv
+
+    def mean_shift(m: np.ndarray) -> float:
+        q = m @ points
+        den = np.where(np.abs(q[2]) < 1e-6, 1e-6, q[2])
+        return float(np.linalg.norm(q[:2] / den - points[:2], axis=0).mean())
+
+    # Displacement per unit of rotation and of translation, on the background; then scale each part.
+    rot_unit = mean_shift(homography(r_dir, np.zeros(3), normals[0], 1.0))
+    tra_unit = mean_shift(homography(np.zeros(3), t_dir * 0.01, normals[0], 1.0)) / 0.01
+    r = r_dir * (share * magnitude / max(rot_unit, 1e-9))
+    t = t_dir * ((1 - share) * magnitude / max(tra_unit, 1e-9))
+    t *= min(1.0, 0.4 * min(depths) / max(float(np.linalg.norm(t)), 1e-12))  # never reach the nearest plane
+    return [homography(r, t, nv, d) for nv, d in zip(normals, depths)]
 
 
 def photometric(rng: np.random.Generator, img0: np.ndarray, img1: np.ndarray,

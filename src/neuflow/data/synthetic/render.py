@@ -93,14 +93,24 @@ def _composite(region: np.ndarray, rgba: np.ndarray) -> np.ndarray:
     return alpha
 
 
-def render(layers: list[Layer], size: tuple[int, int], frame: int,
+def pose_at(layer: Layer, time: float) -> np.ndarray:
+    """The layer's pose at ``time``: ``pose0`` at 0, ``motion @ pose0`` at 1, a straight-line path between."""
+    if time == 0:
+        return layer.pose0
+    if time == 1:
+        return layer.motion @ layer.pose0
+    return ((1 - time) * np.eye(3) + time * layer.motion) @ layer.pose0
+
+
+def render(layers: list[Layer], size: tuple[int, int], frame: float,
            gains: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Composite frame ``frame`` (0 or 1).
+    """Composite the scene at time ``frame`` (0 = frame 0, 1 = frame 1; other times for motion blur).
 
     Args:
         layers: the scene, background first.
         size: ``(H, W)``.
-        frame: 0 (layers at ``pose0``) or 1 (at ``motion @ pose0``).
+        frame: 0 (layers at ``pose0``), 1 (at ``motion @ pose0``) or a time in between or around
+            (see :func:`pose_at`).
         gains: optional brightness factor per layer for this frame, float ``[len(layers)]``.
 
     Returns:
@@ -121,13 +131,13 @@ def render(layers: list[Layer], size: tuple[int, int], frame: int,
         return pixels
 
     bg = layers[0]
-    img = placed(0, bg.pose0 if frame == 0 else bg.motion @ bg.pose0, full)
+    img = placed(0, pose_at(bg, frame), full)
     if frame == 0:
         u, v = _flow_of(bg.motion, full)  # [H, W] each, except for a motion constant along a row or column
         flow_u = u if u.shape == size else np.broadcast_to(u, size).copy()
         flow_v = v if v.shape == size else np.broadcast_to(v, size).copy()
     for index, layer in enumerate(layers[1:], start=1):
-        pose = layer.pose0 if frame == 0 else layer.motion @ layer.pose0
+        pose = pose_at(layer, frame)
         box = _roi(layer.rgba.shape, pose, size)
         if box is None:
             continue

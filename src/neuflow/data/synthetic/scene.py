@@ -33,14 +33,15 @@ from torch import Tensor
 from torch.utils.data import Dataset
 
 from ...errors import InputError
-from .config import (DEFAULT_BACKGROUND_MOTION, DEFAULT_DISPLACEMENT_BINS, SHAPES, MotionConfig,
-                               PhotometricConfig, SyntheticConfig)
-from .layers import photometric, sample_magnitudes, sample_motion, shape_mask, stereo_motions, translation
+from .config import (DEFAULT_BACKGROUND_MOTION, DEFAULT_DISPLACEMENT_BINS, SHAPES, CameraConfig, MotionConfig,
+                     PhotometricConfig, SyntheticConfig)
+from .layers import (camera_motions, photometric, sample_magnitudes, sample_motion, shape_mask, stereo_motions,
+                     translation)
 from .render import Layer, occlusion_mask, render
 from .images import image_sources, image_texture
 from .textures import TEXTURES, procedural_texture
 
-__all__ = ["DEFAULT_BACKGROUND_MOTION", "DEFAULT_DISPLACEMENT_BINS", "MotionConfig", "PhotometricConfig",
+__all__ = ["DEFAULT_BACKGROUND_MOTION", "DEFAULT_DISPLACEMENT_BINS", "CameraConfig", "MotionConfig", "PhotometricConfig",
            "SyntheticConfig", "SyntheticFlowDataset", "generate_pair", "SPLITS"]
 
 #: Dataset splits. Their seed streams never overlap: for every base seed, ``"val"`` samples are
@@ -99,13 +100,17 @@ def _background_box(motion: np.ndarray, size: tuple[int, int]) -> tuple[int, int
     return x0, y0, x1, y1
 
 
-def _build_scene(rng: np.random.Generator, size: tuple[int, int], cfg: SyntheticConfig) -> list[Layer]:
+def build_scene(rng: np.random.Generator, size: tuple[int, int], cfg: SyntheticConfig) -> list[Layer]:
     """Background first, then foreground layers back to front."""
     h, w = size
     n_fg = int(rng.integers(cfg.num_foreground[0], cfg.num_foreground[1] + 1))
     stereo = rng.random() < cfg.stereo_share
+    camera = not stereo and cfg.camera_share > 0 and rng.random() < cfg.camera_share
     if stereo:
         motions = stereo_motions(rng, cfg.background.displacement_bins, n_fg + 1, size)
+    elif camera:
+        magnitude = float(sample_magnitudes(rng, cfg.background.displacement_bins, 1)[0])
+        motions = camera_motions(rng, cfg.camera, magnitude, n_fg + 1, size)
     else:
         magnitude = float(sample_magnitudes(rng, cfg.background.displacement_bins, 1)[0])
         motions = [sample_motion(rng, cfg.background, (rng.uniform(0, w - 1), rng.uniform(0, h - 1)), size, magnitude)]
@@ -124,7 +129,14 @@ def _build_scene(rng: np.random.Generator, size: tuple[int, int], cfg: Synthetic
         side = mask.shape[0]
         cx, cy = rng.uniform(-0.1, 1.1) * (w - 1), rng.uniform(-0.1, 1.1) * (h - 1)
         pose0 = translation(cx - (side - 1) / 2, cy - (side - 1) / 2)
-        motion = motions[i] if stereo else sample_motion(rng, cfg.foreground, (cx, cy), size, float(magnitudes[i - 1]))
+        if stereo:
+            motion = motions[i]
+        elif camera:  # the camera's homography of this plane, and sometimes the object's own motion after it
+            motion = motions[i]
+            if rng.random() < cfg.camera.independent_share:
+                motion = sample_motion(rng, cfg.foreground, (cx, cy), size, float(magnitudes[i - 1])) @ motion
+        else:
+            motion = sample_motion(rng, cfg.foreground, (cx, cy), size, float(magnitudes[i - 1]))
         source = layers[int(rng.integers(0, len(layers)))].rgba
         if rng.random() < cfg.shared_texture_share and min(source.shape[:2]) >= side:
             # Same material as an earlier layer: a motion boundary with no colour edge.
@@ -140,6 +152,15 @@ def _build_scene(rng: np.random.Generator, size: tuple[int, int], cfg: Synthetic
             pose0 = pose0 @ translation(-pad, -pad)
         layers.append(Layer(rgba, pose0, motion))
     return layers
+
+
+def _exposure(layers: list[Layer], size: tuple[int, int], time: float, exposure: float,
+              gains: np.ndarray | None, centre: np.ndarray) -> np.ndarray:
+    """Motion blur: the mean of 5 renders over ``time +- exposure / 2`` (``centre`` is the render at ``time``)."""
+    acc = centre.astype(np.float32)
+    for offset in (-0.5, -0.25, 0.25, 0.5):
+        acc += render(layers, size, time + offset * exposure, gains)[0]
+    return np.rint(acc * np.float32(1 / 5)).astype(np.uint8)
 
 
 def generate_pair(rng_or_seed: np.random.Generator | np.random.SeedSequence | int, size: tuple[int, int] = (384, 512),
@@ -165,12 +186,17 @@ def generate_pair(rng_or_seed: np.random.Generator | np.random.SeedSequence | in
     if not isinstance(config, SyntheticConfig):
         raise InputError(f"config must be a SyntheticConfig, got {type(config).__name__}")
     rng = _as_rng(rng_or_seed)
-    layers = _build_scene(rng, size, config)
+    layers = build_scene(rng, size, config)
     img0, label0, flow = render(layers, size, 0)
     spread = config.photometric.layer_brightness
     # Lighting changes of the foreground layers (the background's is the frame-wide gain of `photometric`).
     gains = np.append(1.0, 1 + rng.uniform(-spread, spread, len(layers) - 1)) if spread > 0 else None
     img1, label1, _ = render(layers, size, 1, gains)
+    blur = config.photometric
+    if blur.motion_blur_prob > 0 and rng.random() < blur.motion_blur_prob:
+        exposure = rng.uniform(0.1, 1.0) * blur.motion_blur_exposure
+        img0 = _exposure(layers, size, 0.0, exposure, None, img0)
+        img1 = _exposure(layers, size, 1.0, exposure, gains, img1)
     assert flow is not None
     occlusion = occlusion_mask(flow, label0, label1)
     out0, out1 = photometric(rng, img0, img1, config.photometric)

@@ -3,8 +3,10 @@
 OpenVINO fuses the network's many small elementwise operations into its convolution and matrix
 kernels and, with ``precision="bf16"``, runs them on the AMX matrix units of recent Intel CPUs.
 :class:`OpenVinoFlowModel` wraps a :class:`~neuflow.NeuFlow` and offers the same calls
-(``model(img0, img1, output=...)``, ``encode``, ``decode``), so :func:`neuflow.estimate_flow`,
-:class:`neuflow.FlowStream` and ``neuflow infer --backend openvino`` use it like the PyTorch model.
+(``model(img0, img1, output=...)``, ``encode``, ``decode``) and the
+:class:`~neuflow.backends.FlowBackend` interface, so :func:`neuflow.estimate_flow`,
+:class:`neuflow.FlowStream`, ``neuflow infer --backend openvino``, ``neuflow eval`` and
+``neuflow bench`` use it like the PyTorch model.
 
 The network is exported through ONNX (see :mod:`neuflow.export`) and compiled for static
 shapes, as three graphs:
@@ -31,6 +33,7 @@ import io
 import json
 import os
 import tempfile
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -40,14 +43,18 @@ import torch
 import torch.nn as nn
 from torch import Tensor
 
-from ._checks import check_image_pair
-from ._fileio import OutputError
-from .errors import InputError, MissingFileError
-from .models import NeuFlow, Padding
-from .models.neuflow import FrameFeatures
-from .precision import cpu_has_native_bf16
+from .._checks import check_image_pair
+from .._version import __version__
+from ..errors import InputError, MissingDependencyError, OutputError
+from ..models import FrameFeatures, NeuFlow, Padding
+from ..options import FLOW_OUTPUTS, PADDINGS, PadMode, check_choice
+from ..precision import cpu_has_native_bf16
+from .base import FlowBackend
+from .tracing import cpu_copy, onnx_export
 
-PRECISIONS = ("auto", "fp32", "bf16")
+#: The precisions this backend takes (OpenVINO's inference precision hint; no fp16 on the CPU;
+#: ``"int8"``: NNCF post-training quantization, :mod:`neuflow.backends.int8`).
+OPENVINO_PRECISIONS = ("auto", "fp32", "bf16", "int8")
 _HINTS = {"fp32": "f32", "bf16": "bf16"}
 #: Environment variable naming the default ``cache_dir`` of :class:`OpenVinoFlowModel`.
 CACHE_ENV = "NEUFLOW_OPENVINO_CACHE"
@@ -57,25 +64,22 @@ def _import_openvino() -> Any:
     try:
         import openvino
     except ImportError as exc:
-        raise MissingFileError("the OpenVINO backend needs the openvino package; install it with: "
-                               "pip install 'neuflow[openvino]'") from exc
+        raise MissingDependencyError("the OpenVINO backend needs the openvino package; install it with: "
+                                     "pip install 'neuflow[openvino]'") from exc
     return openvino
 
 
 def resolve_openvino_precision(precision: str) -> str:
     """``"auto"`` -> ``"bf16"`` on CPUs with native bfloat16 (AMX, AVX512-BF16), else ``"fp32"``."""
-    if precision not in PRECISIONS:
-        raise InputError(f"the OpenVINO backend's precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    check_choice("precision", precision, OPENVINO_PRECISIONS, subject="the OpenVINO backend's ")
     if precision == "auto":
         return "bf16" if cpu_has_native_bf16() else "fp32"
     return precision
 
 
 def _check_options(output: str, padding: str) -> None:
-    if output not in ("full", "s8"):
-        raise InputError(f"the OpenVINO backend's output must be 'full' or 's8', got {output!r}")
-    if padding not in ("sintel", "kitti"):
-        raise InputError(f"padding must be 'sintel' or 'kitti', got {padding!r}")
+    check_choice("output", output, FLOW_OUTPUTS, subject="the OpenVINO backend's ")
+    check_choice("padding", padding, PADDINGS)
 
 
 def _cache_folder(path: Path) -> Path:
@@ -92,8 +96,6 @@ def _cache_folder(path: Path) -> Path:
 def _identity(net: NeuFlow, openvino_version: str) -> str:
     """A hash of everything a cached graph depends on besides its shapes: the weights, the
     architecture and the versions of neuflow, torch (the exporter) and OpenVINO."""
-    from . import __version__
-
     digest = hashlib.sha256(json.dumps([__version__, torch.__version__, openvino_version, net.config],
                                        sort_keys=True).encode())
     for name, tensor in net.state_dict().items():
@@ -110,7 +112,7 @@ class _Encoder(nn.Module):
         self.model, self.padding, self.context = model, padding, context
 
     def forward(self, img: Tensor) -> tuple[Tensor, ...]:
-        f = self.model._encode(img, padding=self.padding, context=self.context)
+        f = self.model.encode(img, padding=self.padding, context=self.context, check=False)
         return (f.s8, f.s16, f.context) if self.context else (f.s8, f.s16)
 
 
@@ -139,13 +141,15 @@ class _Pair(nn.Module):
         return self.model(img0, img1, output=self.output, padding=self.padding)[-1]
 
 
-class OpenVinoFlowModel:
+class OpenVinoFlowModel(FlowBackend):
     """A NeuFlow run by OpenVINO on the CPU, called like the PyTorch model.
 
     Args:
         model: the network (copied to CPU float32 in eval mode; not modified).
-        precision: ``"auto"`` (bf16 on CPUs with native bfloat16, else fp32), ``"fp32"`` or
-            ``"bf16"`` (OpenVINO's inference precision hint).
+        precision: ``"auto"`` (bf16 on CPUs with native bfloat16, else fp32), ``"fp32"``,
+            ``"bf16"`` (OpenVINO's inference precision hint) or ``"int8"`` (each graph quantized by
+            NNCF on its first use, calibrated on synthetic pairs: :mod:`neuflow.backends.int8`;
+            the rest of the graph in bf16 where the CPU has it, else fp32).
         threads: CPU threads for inference (default: ``torch.get_num_threads()``).
         cache_dir: a folder where converted graphs and compiled blobs are kept between processes
             (default: ``$NEUFLOW_OPENVINO_CACHE`` if set, else no disk cache). Entries are keyed by
@@ -156,12 +160,18 @@ class OpenVinoFlowModel:
         ``model(img0, img1, output="full"|"s8")``: float ``[B, 3, H, W]`` RGB 0..255 ->
         ``[flow]`` as :meth:`neuflow.NeuFlow.forward` in eval mode (CPU float32 tensors).
 
+    Threads: calls are serialised by a lock (a compiled model runs one request at a time), so
+    threads may share one object.
+
     Example:
         >>> fast = OpenVinoFlowModel(neuflow.load_model(None))  # doctest: +SKIP
         >>> flow = neuflow.estimate_flow(img0, img1, model=fast)  # doctest: +SKIP
     """
 
-    is_compiled = True
+    name = "openvino"
+    streaming = True
+    outputs = FLOW_OUTPUTS
+    device = torch.device("cpu")
 
     def __init__(self, model: NeuFlow, *, precision: str = "auto", threads: int | None = None,
                  cache_dir: str | os.PathLike | None = None) -> None:
@@ -170,9 +180,12 @@ class OpenVinoFlowModel:
             raise InputError(f"model must be a neuflow.NeuFlow, got {type(model).__name__}")
         if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
             raise InputError(f"threads must be a positive integer or None, got {threads!r}")
-        from .export import cpu_copy
-
         self.precision = resolve_openvino_precision(precision)
+        if self.precision == "int8":
+            from .int8 import import_nncf
+
+            import_nncf()  # a missing package is reported now, not on the first call
+        self._lock = threading.RLock()
         self.threads = threads or torch.get_num_threads()
         self.net = cpu_copy(model)
         self.config = dict(model.config)
@@ -185,6 +198,11 @@ class OpenVinoFlowModel:
             self._core.set_property({"CACHE_DIR": str(self.cache_dir / "compiled")})
             self._identity = _identity(self.net, ov.__version__)
 
+    @property
+    def network(self) -> NeuFlow:
+        """The float32 CPU copy of the PyTorch network that is compiled (for parameters and FLOPs)."""
+        return self.net
+
     def _compile(self, key: tuple, make_module: Callable[[], nn.Module], shapes: list[tuple[int, ...]],
                  names: list[str]) -> Any:
         """The compiled graph for ``key``; on the first use of a key, ``make_module()`` is exported
@@ -192,24 +210,39 @@ class OpenVinoFlowModel:
         compiled = self._compiled.get(key)
         if compiled is None:
             entry = None
+            int8 = self.precision == "int8"
             if self.cache_dir is not None:
-                text = json.dumps([self._identity, list(key), [list(x) for x in shapes]], default=str)
-                entry = self.cache_dir / f"{key[0]}-{hashlib.sha256(text.encode()).hexdigest()[:24]}.xml"
+                text = json.dumps([self._identity, list(key), [list(x) for x in shapes]] + ["int8"] * int8,
+                                  default=str)
+                prefix = f"{key[0]}-int8" if int8 else key[0]
+                entry = self.cache_dir / f"{prefix}-{hashlib.sha256(text.encode()).hexdigest()[:24]}.xml"
             ov_model = self._read_cached(entry)
             if ov_model is None:
                 ov_model = self._convert(make_module(), shapes, names)
+                if int8:
+                    ov_model = self._quantize(ov_model, key[0], shapes, names)
                 if entry is not None:
                     self._write_cached(ov_model, entry)
+            hint = _HINTS[self.precision] if not int8 else ("bf16" if cpu_has_native_bf16() else "f32")
             compiled = self._core.compile_model(ov_model, "CPU", {
-                "INFERENCE_PRECISION_HINT": _HINTS[self.precision], "INFERENCE_NUM_THREADS": self.threads,
+                "INFERENCE_PRECISION_HINT": hint, "INFERENCE_NUM_THREADS": self.threads,
                 "PERFORMANCE_HINT": "LATENCY"})
             self._compiled[key] = compiled
         return compiled
 
+    def _quantize(self, ov_model: Any, kind: str, shapes: list[tuple[int, ...]], names: list[str]) -> Any:
+        """``ov_model`` quantized to INT8, calibrated on synthetic pairs at its size."""
+        from .int8 import calibration_inputs, quantize
+
+        def encode(img: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+            with torch.inference_mode():
+                f = self.net.encode(img, padding="sintel", context=True, check=False)
+            return f.s8, f.s16, f.context
+
+        return quantize(ov_model, names, calibration_inputs(kind, shapes, encode))
+
     def _convert(self, module: nn.Module, shapes: list[tuple[int, ...]], names: list[str]) -> Any:
         """``module`` exported through ONNX with zero inputs of ``shapes``, as an OpenVINO model."""
-        from .export import onnx_export
-
         example = tuple(torch.zeros(shape) for shape in shapes)
         # eval() matters: the exporter restores the wrapper's training flag on every child
         # afterwards, and a freshly made wrapper is in train mode (BatchNorm would then update
@@ -251,9 +284,10 @@ class OpenVinoFlowModel:
         check_image_pair(img, img)
         _check_options("full", padding)
         b, _, h, w = img.shape
-        compiled = self._compile(("encode", b, h, w, padding, context), lambda: _Encoder(self.net, padding, context),
-                                 [(b, 3, h, w)], ["img"])
-        out = self._run(compiled, [img])
+        with self._lock:
+            compiled = self._compile(("encode", b, h, w, padding, context),
+                                     lambda: _Encoder(self.net, padding, context), [(b, 3, h, w)], ["img"])
+            out = self._run(compiled, [img])
         return FrameFeatures(s8=out[0], s16=out[1], context=out[2] if context else None,
                              padding=Padding.for_size(h, w, mode=padding))
 
@@ -270,15 +304,21 @@ class OpenVinoFlowModel:
             inputs.append(frame0.context)
         key = ("decode", tuple(frame0.s8.shape), tuple(frame0.s16.shape), frame0.padding, output)
         names = ["s8_0", "s16_0", "s8_1", "s16_1", "context"][:len(inputs)]
-        compiled = self._compile(key, lambda: _Decoder(self.net, frame0.padding, output),
-                                 [tuple(x.shape) for x in inputs], names)
-        return self._run(compiled, inputs)
+        with self._lock:
+            compiled = self._compile(key, lambda: _Decoder(self.net, frame0.padding, output),
+                                     [tuple(x.shape) for x in inputs], names)
+            return self._run(compiled, inputs)
 
     def __call__(self, img0: Tensor, img1: Tensor, *, output: str = "full", padding: str = "sintel") -> list[Tensor]:
         """As :meth:`neuflow.NeuFlow.forward` in eval mode, for ``output="full"`` or ``"s8"``."""
         check_image_pair(img0, img1)
         _check_options(output, padding)
         b, _, h, w = img0.shape
-        compiled = self._compile(("pair", b, h, w, padding, output), lambda: _Pair(self.net, padding, output),
-                                 [(b, 3, h, w)] * 2, ["img0", "img1"])
-        return self._run(compiled, [img0, img1])
+        with self._lock:
+            compiled = self._compile(("pair", b, h, w, padding, output), lambda: _Pair(self.net, padding, output),
+                                     [(b, 3, h, w)] * 2, ["img0", "img1"])
+            return self._run(compiled, [img0, img1])
+
+    def pair(self, img0: Tensor, img1: Tensor, *, output: str = "full", padding: PadMode = "sintel") -> list[Tensor]:
+        """The :class:`~neuflow.backends.FlowBackend` pair call: the same as calling the model."""
+        return self(img0, img1, output=output, padding=padding)

@@ -1,0 +1,35 @@
+"""torch.hub entry points: ``torch.hub.load(REPO, "neuflow", weights="things")``.
+
+``REPO`` is a local checkout (``source="local"``) or ``owner/name`` on GitHub. Weights are named as
+in :mod:`neuflow.pretrained` (``"things"``, ``"sintel"``, ``"synthetic"``) or given as a path.
+As everywhere in neuflow, nothing downloads unless asked: pass ``download=True`` (or run
+``neuflow weights fetch NAME`` once).
+
+Example:
+    >>> model = torch.hub.load(".", "neuflow", source="local", weights="synthetic")  # doctest: +SKIP
+"""
+
+import os
+import sys
+
+dependencies = ["torch", "numpy", "cv2", "PIL", "tqdm", "yaml"]
+
+_SRC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "src")
+if os.path.isdir(os.path.join(_SRC, "neuflow")) and _SRC not in sys.path:
+    sys.path.insert(0, _SRC)  # a hub checkout is not installed: import the package from its src/ folder
+
+from neuflow.checkpoint import load_model as _load_model  # noqa: E402
+
+
+def neuflow(weights="synthetic", *, download=False, device="cpu", eval_mode=True):
+    """NeuFlow v1 with the given weights (``neuflow.load_model``).
+
+    Args:
+        weights: ``"things"`` (official, C+T), ``"sintel"`` (official, mixed fine-tuning),
+            ``"synthetic"`` (bundled, the default), or a checkpoint path (official ``.pth``,
+            project file, ptlflow ``.ckpt``).
+        download: fetch an official file that is not in the cache yet.
+        device: where to put the model.
+        eval_mode: return it in eval mode.
+    """
+    return _load_model(weights, device=device, eval_mode=eval_mode, download=download)

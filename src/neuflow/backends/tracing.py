@@ -1,0 +1,69 @@
+"""Turning the PyTorch network into a graph: the ONNX exporters (torch.export-based, and the
+TorchScript trace that the OpenVINO backend and the export's fallback use), and the float32 CPU
+copy they trace."""
+
+from __future__ import annotations
+
+import io
+import os
+import warnings
+
+import torch
+import torch.nn as nn
+from torch import Tensor
+
+from ..models import NeuFlow
+
+
+def onnx_export(module: nn.Module, example: tuple[Tensor, ...], path: str | os.PathLike | io.BytesIO, *,
+                input_names: list[str],
+                output_names: list[str] | None, opset: int = 17, dynamic_axes: dict | None = None) -> None:
+    """``torch.onnx.export`` with the TorchScript exporter (``dynamo=False``), torch's legacy path.
+
+    The tracer's warnings about this model are silenced (known and accounted for, see
+    :mod:`neuflow.export`: the shape checks and the padding become constants of the trace); the
+    exporter's own deprecation warning is not.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        warnings.filterwarnings("ignore", message="Constant folding - Only steps=1")  # a Slice left unfolded
+        target = path if hasattr(path, "write") else str(path)  # a file object (io.BytesIO) or a path
+        torch.onnx.export(module, example, target, input_names=input_names, output_names=output_names,
+                          opset_version=opset, dynamo=False, dynamic_axes=dynamic_axes)
+
+
+def has_onnxscript() -> bool:
+    """Whether the ``onnxscript`` package, which torch's torch.export-based ONNX exporter needs, is installed."""
+    try:
+        import onnxscript  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def onnx_export_dynamo(module: nn.Module, example: tuple[Tensor, ...], path: str | os.PathLike, *,
+                       input_names: list[str], output_names: list[str], opset: int = 18,
+                       dynamic_shapes: tuple[dict[int, object], ...] | None = None) -> None:
+    """``torch.onnx.export(..., dynamo=True)``: the graph captured by ``torch.export``, translated by onnxscript.
+
+    Args:
+        dynamic_shapes: per input, ``{dim: torch.export.Dim}`` (None: a static graph).
+
+    Raises:
+        Exception: whatever ``torch.export`` or the translation raises (the caller decides).
+    """
+    with warnings.catch_warnings():
+        # torch-internal notices of the exporter itself, not about this model
+        warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)")
+        warnings.filterwarnings("ignore", message=r"# The axis name: .* will not be used")
+        program = torch.onnx.export(module, example, input_names=input_names, output_names=output_names,
+                                    opset_version=opset, dynamo=True, dynamic_shapes=dynamic_shapes,
+                                    external_data=False, verbose=False, report=False)
+        program.save(str(path), external_data=False)
+
+
+def cpu_copy(model: NeuFlow) -> NeuFlow:
+    """A float32 CPU copy of ``model`` in eval mode."""
+    copy = NeuFlow(**model.config)
+    copy.load_state_dict({k: v.detach().float().cpu() for k, v in model.state_dict().items()})
+    return copy.eval()

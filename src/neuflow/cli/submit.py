@@ -1,0 +1,47 @@
+"""``neuflow submit``: a benchmark submission folder for Sintel or KITTI 2015 (over :func:`neuflow.submit.submit`)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ..options import BAD_FRAME_ACTIONS
+from ..submit import SUBMIT_DATASETS
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "submit", help="write a Sintel or KITTI 2015 benchmark submission",
+        description="Estimate the flow of every test pair of a benchmark and write it as its server expects. "
+                    "sintel: OUT/<pass>/<scene>/frame_XXXX.flo for every frame but the last of each scene, both "
+                    "passes (clean, final). kitti: OUT/flow/XXXXXX_10.png, 16-bit KITTI PNGs. Padding follows each "
+                    "dataset's protocol; the network runs in fp32.")
+    p.add_argument("--dataset", required=True, choices=SUBMIT_DATASETS, help="the benchmark")
+    p.add_argument("--root", required=True,
+                   help="the dataset's folder (holding test/ or testing/), or a folder holding it as Sintel/, "
+                        "KITTI/ or KittiFlow/")
+    p.add_argument("-o", "--output", required=True, type=Path, help="the submission folder (created if needed)")
+    p.add_argument("--weights", help="checkpoint path or weights name: things, sintel, synthetic "
+                                      "(default: the bundled weights)")
+    p.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
+    p.add_argument("--on-bad-frame", choices=BAD_FRAME_ACTIONS, default="stop",
+                   help="unreadable frame: stop with an error naming it (default), or skip its pair, list it and "
+                        "exit with 1 (the submission is then incomplete)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..submit import submit
+
+    summary = submit(args.dataset, args.root, args.output, weights=args.weights, device=args.device,
+                     on_bad_frame=args.on_bad_frame, progress=not args.no_progress)
+    print(f"{summary.written} flow file(s) written to {summary.output_dir}")
+    if summary.skipped:
+        print(f"neuflow submit: {len(summary.skipped)} pair(s) skipped (unreadable frames); the submission is "
+              "incomplete:", file=sys.stderr)
+        for line in summary.skipped:
+            print(f"  {line}", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,66 @@
+"""The library behind ``neuflow demo``: the model on the bundled real pair, as one labelled picture."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import checkpoint
+from .api import estimate_flow
+from .data.motorcycle import demo_pair
+from .errors import InputError
+from .io import write_image
+from .metrics import flow_metrics
+from .models import NeuFlow
+from .precision import resolve_device
+from .viz import demo_figure
+
+__all__ = ["DemoResult", "demo_pair", "run_demo"]
+
+
+@dataclass(frozen=True)
+class DemoResult:
+    """What :func:`run_demo` wrote: the picture, the EPE against the bundled ground truth, and a
+    notice (non-empty when the weights are untrained)."""
+
+    path: Path
+    epe: float | None
+    notice: str
+
+
+def run_demo(output: str | os.PathLike = "demo.png", *, weights: str | os.PathLike | None = None,
+             device: str | None = None) -> DemoResult:
+    """Run the model on the bundled pair and write one labelled picture (see :func:`neuflow.viz.demo_figure`).
+
+    Args:
+        output: picture to write (PNG or JPEG).
+        weights: checkpoint; None = the bundled default weights, or, while this install has none,
+            a randomly initialised network (the result says so in ``notice``).
+        device: where to run (default: cuda if available).
+    """
+    output = Path(output)
+    if output.suffix.lower() not in (".png", ".jpg", ".jpeg"):
+        raise InputError(f"the demo picture must be a .png or .jpg file, got {output}")
+    dev = resolve_device(device)
+    notice = ""
+    if weights is None and checkpoint.default_weights_path() is None:
+        torch.manual_seed(0)
+        model = NeuFlow().to(dev).eval()
+        notice = ("this install has no trained default weights yet (neuflow/weights/neuflow_synthetic_v1.pt); "
+                  "the demo ran an UNTRAINED, randomly initialised network, so its flow is meaningless. "
+                  "Pass --weights CHECKPOINT to use trained weights.")
+    else:
+        model = checkpoint.load_model(weights, device=dev)
+    img0, img1, gt, valid = demo_pair()
+    flow = estimate_flow(img0, img1, model=model)
+    epe = flow_metrics(flow.transpose(2, 0, 1), gt.transpose(2, 0, 1), valid)["epe"]
+    gt_shown = np.where(valid[..., None], gt, np.nan)
+    title = f"NeuFlow v1 on Middlebury Motorcycle (left -> right view), EPE {epe:.2f} px"
+    if notice:
+        title += "  [UNTRAINED WEIGHTS]"
+    write_image(output, demo_figure(img0, img1, flow, gt_flow=gt_shown, title=title))
+    return DemoResult(output, float(epe), notice)

@@ -1,0 +1,96 @@
+"""The option vocabulary: every named choice a public function or command takes, in one place.
+
+Each option has its values (a tuple, in the order messages and ``--help`` list them), a
+``Literal`` type for annotations, and is checked with :func:`check_choice`, which raises
+:class:`~neuflow.errors.InputError` naming the option, the allowed values and what arrived.
+The command line takes its ``choices=`` from here; nothing else spells these values out.
+
+Example:
+    >>> check_choice("padding", "kitti", PADDINGS)
+    'kitti'
+    >>> check_choice("padding", "middle", PADDINGS)
+    Traceback (most recent call last):
+    ...
+    neuflow.errors.InputError: padding must be 'sintel' or 'kitti', got 'middle'
+"""
+
+from __future__ import annotations
+
+from typing import Literal, Sequence, TypeVar
+
+import torch
+
+from .errors import InputError
+
+#: Inference precisions. ``"auto"`` is resolved per device by :func:`neuflow.precision.resolve_precision`;
+#: ``"int8"`` (post-training quantization) runs on the OpenVINO backend only (CPU).
+Precision = Literal["auto", "fp32", "bf16", "fp16", "int8"]
+PRECISIONS: tuple[str, ...] = ("auto", "fp32", "bf16", "fp16", "int8")
+#: Concrete compute precisions (autocast in evaluation and training): no ``"auto"``.
+ComputePrecision = Literal["fp32", "bf16", "fp16"]
+COMPUTE_PRECISIONS: tuple[str, ...] = ("fp32", "bf16", "fp16")
+#: The torch dtype of each concrete precision.
+DTYPES: dict[str, torch.dtype] = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
+
+#: Inference backends (:mod:`neuflow.backends`). ``"auto"``: OpenVINO on the CPU when installed,
+#: ONNX Runtime when an ONNX file is given, else PyTorch.
+Backend = Literal["auto", "torch", "openvino", "onnxruntime"]
+BACKENDS: tuple[str, ...] = ("auto", "torch", "openvino", "onnxruntime")
+#: How ``neuflow bench`` runs the PyTorch network: ``"eager"`` (fp32 weights under autocast),
+#: ``"prepared"`` (weights cast by :func:`neuflow.precision.prepare_for_inference`) or ``"openvino"``.
+BENCH_BACKENDS: tuple[str, ...] = ("eager", "prepared", "openvino")
+#: The precisions ``neuflow bench`` measures: the compute precisions, and ``"int8"`` (openvino backend only).
+BENCH_PRECISIONS: tuple[str, ...] = (*COMPUTE_PRECISIONS, "int8")
+#: The backends ``neuflow eval`` runs a checkpoint with (an ONNX file has no 1/8 output to evaluate).
+EVAL_BACKENDS: tuple[str, ...] = ("torch", "openvino")
+
+#: Replicate padding to a multiple of 16: ``"sintel"`` (even split) or ``"kitti"`` (all rows at the bottom).
+PadMode = Literal["sintel", "kitti"]
+PADDINGS: tuple[str, ...] = ("sintel", "kitti")
+
+#: The flow a caller gets back: ``"full"`` (convex upsampling) or ``"s8"`` (the 1/8 flow, bilinear).
+FlowOutput = Literal["full", "s8"]
+FLOW_OUTPUTS: tuple[str, ...] = ("full", "s8")
+#: What :meth:`neuflow.NeuFlow.forward` returns (see there).
+ModelOutput = Literal["full", "s8", "both", "all"]
+MODEL_OUTPUTS: tuple[str, ...] = ("full", "s8", "both", "all")
+#: Evaluation protocols: full resolution, or the 1/8-resolution protocol.
+Resolution = Literal["full", "s8"]
+RESOLUTIONS: tuple[str, ...] = ("full", "s8")
+
+#: ONNX exporters of :func:`neuflow.export.export_onnx`: ``"auto"`` (torch.export, ``dynamo=True``; the
+#: TorchScript exporter only when that cannot run), ``"dynamo"`` (torch.export only) or ``"torchscript"`` (legacy).
+OnnxExporter = Literal["auto", "dynamo", "torchscript"]
+ONNX_EXPORTERS: tuple[str, ...] = ("auto", "dynamo", "torchscript")
+
+#: Files ``neuflow infer`` writes: Middlebury .flo, KITTI 16-bit PNG, NumPy .npy, colour PNG, frame|flow MP4.
+OUTPUT_FORMATS: tuple[str, ...] = ("flo", "kitti", "npy", "color", "mp4")
+#: The colour scale of ``neuflow infer``'s MP4: one radius for the whole video, or one per frame.
+VideoScale = Literal["fixed", "per-frame"]
+VIDEO_SCALES: tuple[str, ...] = ("fixed", "per-frame")
+#: What ``neuflow infer`` does with an unreadable frame.
+BadFrame = Literal["stop", "skip"]
+BAD_FRAME_ACTIONS: tuple[str, ...] = ("stop", "skip")
+
+T = TypeVar("T")
+
+
+def describe_choices(choices: Sequence[object]) -> str:
+    """``"'a' or 'b'"`` for two values, ``"one of a, b, c"`` for more."""
+    if len(choices) == 2:
+        return f"{choices[0]!r} or {choices[1]!r}"
+    return "one of " + ", ".join(map(str, choices))
+
+
+def check_choice(name: str, value: T, choices: Sequence[object], *, subject: str = "") -> T:
+    """Return ``value`` if it is one of ``choices``, else raise :class:`InputError`.
+
+    Args:
+        name: how the message calls the option (``"padding"``, ``"precision"``...).
+        value: what the caller passed.
+        choices: the allowed values (one of the tuples of this module, or a backend's subset).
+        subject: an optional prefix naming who asks, e.g. ``"the OpenVINO backend's "``.
+    """
+    if isinstance(value, str) and value in choices:
+        return value
+    raise InputError(f"{subject}{name} must be {describe_choices(choices)}, got {value!r}")
