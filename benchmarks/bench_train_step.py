@@ -12,10 +12,14 @@ over rounds is reported. Variants:
 * ``channels_last``: model and inputs in channels-last memory format;
 * ``fused_adamw``: ``AdamW(fused=True)``;
 * ``channels_last+fused``: both;
-* ``compile``: ``torch.compile`` of the model (inductor), with channels-last and fused AdamW.
+* ``compile``: ``torch.compile`` of the model (inductor), with channels-last and fused AdamW;
+* ``...+frozen_bn``: BatchNorm layers in eval mode (``model.batch_norm: frozen``: running statistics,
+  no batch reductions in the backward pass; a recipe change, so it needs an A/B before use);
+* ``worker``: the baseline step fed by the configs' former ``data.num_workers: 1`` (one data process
+  beside the training threads, as phases 1-4 ran); its step time includes waiting for data.
 
-The data worker's effect (``data.num_workers: 1`` against 0) is measured by ``--workers`` runs of the
-real loader, since a worker process changes how the two cores are shared.
+Every other variant generates its batches in the main process (``num_workers: 0``, the setting since
+phase 5); their step time is compute plus the measured generation time.
 """
 
 from __future__ import annotations
@@ -46,7 +50,7 @@ def _variant(cfg, name: str):
     matched = []
     if cfg.loss.match_weight > 0:
         model.cross_attn_s16.register_forward_hook(lambda m, _i, out: matched.append(out) if m.training else None)
-    set_train_mode(model, cfg.model.batch_norm)
+    set_train_mode(model, "frozen" if "frozen_bn" in name else cfg.model.batch_norm)
     aux = any(w != 0 for w in cfg.loss.s16_weights)
     weights = (*cfg.loss.s16_weights, *cfg.loss.weights) if aux else cfg.loss.weights
     return {"model": model, "net": net, "opt": opt, "params": params, "matched": matched, "aux": aux,
@@ -83,7 +87,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--variants", nargs="+",
-                        default=["baseline", "channels_last", "fused_adamw", "channels_last+fused", "compile"])
+                        default=["worker", "baseline", "channels_last", "fused_adamw", "channels_last+fused", "compile"])
     parser.add_argument("--set", action="append", default=[])
     parser.add_argument("--json")
     args = parser.parse_args()
@@ -91,30 +95,40 @@ def main() -> None:
     cfg = load_config(args.config, [f"init={args.init}", "data.num_workers=0", *args.set])
     loader = iter(build_loader(build_train_dataset(cfg.data), cfg.data, rank=0, world_size=1, start_step=0))
 
+    for _ in range(2):  # photographs decoded and cached, first-call costs paid
+        next_batch(loader)
     t = time.perf_counter()
     batches = [next_batch(loader) for _ in range(args.steps)]
     data_s = (time.perf_counter() - t) / args.steps
-    variants = {name: _variant(cfg, name) for name in args.variants}
+    worker_loader = None
+    if "worker" in args.variants:
+        wcfg = load_config(args.config, [f"init={args.init}", "data.num_workers=1", *args.set])
+        worker_loader = iter(build_loader(build_train_dataset(wcfg.data), wcfg.data, rank=0, world_size=1,
+                                          start_step=0))
+    variants = {name: _variant(cfg, "baseline" if name == "worker" else name) for name in args.variants}
     results = {name: {"forward": [], "backward": [], "optimizer": [], "round_s": []} for name in variants}
     for name, v in variants.items():  # untimed warm-up (and compilation)
         t = time.perf_counter()
         for b in batches[:3]:
-            _step(cfg, v, b, {"forward": [], "backward": [], "optimizer": []})
+            _step(cfg, v, next_batch(worker_loader) if name == "worker" else b,
+                  {"forward": [], "backward": [], "optimizer": []})
         results[name]["warmup_s"] = time.perf_counter() - t
     for _ in range(args.rounds):
         for name, v in variants.items():
             t = time.perf_counter()
             for b in batches:
-                _step(cfg, v, b, results[name])
+                _step(cfg, v, next_batch(worker_loader) if name == "worker" else b, results[name])
             results[name]["round_s"].append((time.perf_counter() - t) / len(batches))
     table = {}
-    base = statistics.median(results[args.variants[0]]["round_s"]) + data_s
+    def step_s(name: str) -> float:  # the worker variant's rounds already include waiting for data
+        return statistics.median(results[name]["round_s"]) + (0.0 if name == "worker" else data_s)
+
+    base = step_s(args.variants[0])
     for name, r in results.items():
-        compute = statistics.median(r["round_s"])
-        table[name] = {"data_ms": 1000 * data_s, "forward_ms": 1000 * statistics.median(r["forward"]),
+        table[name] = {"data_ms": 1000 * (0.0 if name == "worker" else data_s), "forward_ms": 1000 * statistics.median(r["forward"]),
                        "backward_ms": 1000 * statistics.median(r["backward"]),
-                       "optimizer_ms": 1000 * statistics.median(r["optimizer"]), "step_ms": 1000 * (compute + data_s),
-                       "pairs_per_s": cfg.data.batch_size / (compute + data_s), "speedup": base / (compute + data_s),
+                       "optimizer_ms": 1000 * statistics.median(r["optimizer"]), "step_ms": 1000 * step_s(name),
+                       "pairs_per_s": cfg.data.batch_size / step_s(name), "speedup": base / step_s(name),
                        "warmup_s": r["warmup_s"]}
     print(f"{'variant':22s} {'data':>7s} {'fwd':>7s} {'bwd':>7s} {'optim':>7s} {'step':>7s} {'pairs/s':>8s} {'x':>6s}")
     for name, row in table.items():

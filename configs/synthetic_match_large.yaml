@@ -19,7 +19,7 @@ data:
   length: 10000000     # distinct scenes; every training sample is a new one
   shuffle: false
   batch_size: 4
-  num_workers: 1
+  num_workers: 0        # on 2 cores a data process beside 2 training threads is slower (benchmarks/README.md)
   synthetic:
     builtin_images: true
     image_share: 0.3

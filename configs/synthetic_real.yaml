@@ -19,7 +19,7 @@ data:
   length: 10000000
   shuffle: false
   batch_size: 4
-  num_workers: 0        # on 2 cores the data worker costs a third of the throughput (docs/training.md)
+  num_workers: 0        # on 2 cores a data process beside 2 training threads is slower (benchmarks/README.md)
   synthetic:
     builtin_images: false
     image_folder: training/textures/library
@@ -27,6 +27,7 @@ data:
     camera_share: 0.4
     photometric:
       motion_blur_prob: 0.15
+      contrast: 0.15
     background:
       displacement_bins: [[0, 2, 0.12], [2, 10, 0.28], [10, 30, 0.30], [30, 70, 0.22], [70, 110, 0.08]]
       rotation_deg: 4.0

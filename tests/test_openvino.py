@@ -252,4 +252,4 @@ def test_cli_infer_and_eval_with_openvino(tiny_weights, tmp_path, capsys):
     capsys.readouterr()
     assert main(["eval", "--dataset", "synthetic", "--count", "1", "--size", "64x96", "--backend", "openvino",
                  "--precision", "fp16", "--no-progress"]) == 2
-    assert "the OpenVINO backend's precision must be one of auto, fp32, bf16, got 'fp16'" in capsys.readouterr().err
+    assert "the OpenVINO backend's precision must be one of auto, fp32, bf16, int8, got 'fp16'" in capsys.readouterr().err

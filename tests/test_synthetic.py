@@ -161,7 +161,7 @@ STILL = SyntheticConfig(num_foreground=(1, 3), background=MotionConfig.translati
 @pytest.mark.parametrize("effect", [dict(brightness=0.3), dict(colour=0.3), dict(gamma=0.5),
                                     dict(noise_prob=1.0, noise_std=8.0), dict(blur_prob=1.0, blur_sigma=2.0),
                                     dict(fog_prob=1.0, fog_density=0.8), dict(layer_brightness=0.3),
-                                    dict(jpeg_prob=1.0, jpeg_quality=20.0)], ids=lambda e: next(iter(e)))
+                                    dict(jpeg_prob=1.0, jpeg_quality=20.0), dict(contrast=0.5)], ids=lambda e: next(iter(e)))
 def test_each_photometric_effect_changes_the_frames(effect):
     base = generate_pair(3, SIZE, STILL)
     np.testing.assert_array_equal(base["img0"], base["img1"])  # nothing moves, nothing changes

@@ -197,3 +197,27 @@ def test_gpu_training_script_tiny_cpu_run(tmp_path):
     import neuflow
     model = neuflow.load_model(str(out / "neuflow_gpu.pt"))
     assert sum(p.numel() for p in model.parameters()) < 3_000_000  # the test variant, as trained (v1: 3.85 M)
+
+
+def test_training_continues_from_the_bundled_weights(tmp_path):
+    """Each session's start: --init the bundled fp32 weights (by name), a fresh optimizer, a short warm-up."""
+    import torch
+
+    import neuflow
+    from neuflow.train import fit, load_config
+    from neuflow.train.state import load_training_checkpoint
+
+    cfg = load_config(ROOT / "configs" / "synthetic_real.yaml", [
+        "init=synthetic", f"out_dir={tmp_path / 'run'}", "max_steps=2", "schedule.warmup_steps=1",
+        "data.crop=[64,96]", "data.batch_size=1", "data.synthetic.image_folder=null",
+        "data.synthetic.builtin_images=true", "val.sets=[synthetic]", "val.synthetic_count=1",
+        "val.synthetic_size=[64,96]", "val.every=2", "checkpoint_every=2", "threads=1", "log.progress=false",
+        "log.tensorboard=false", "optim.lr=1e-5"])
+    result = fit(cfg)
+    assert result.step == 2 and all(np.isfinite(result.losses))
+    start = {k: v.detach() for k, v in neuflow.load_model("synthetic").named_parameters()}
+    trained = load_training_checkpoint(tmp_path / "run" / "checkpoints" / "step_00000002.pt")
+    assert trained["optimizer"]["state"]  # a fresh optimizer that took two steps
+    changed = [k for k, v in start.items() if not torch.equal(v, trained["model"][k])]
+    assert len(changed) > 0.5 * len(start)  # started there, and moved
+    assert max(float((start[k] - trained["model"][k]).abs().max()) for k in changed) < 1e-3  # two small steps away (AdamW moves each weight by about lr per step)

@@ -3,8 +3,8 @@
 ``OpenVinoFlowModel(precision="int8")`` quantizes each graph it compiles with NNCF
 (``nncf.quantize``: activations and weights of the convolutions of the backbone, the 1/8 merge
 and the upsampler to 8 bits, with bias correction; the matrix products of global matching and
-attention and the 1/8 refinement stay in float, see :func:`quantize`), calibrated on :data:`CALIBRATION_PAIRS` pairs of the synthetic
-generator's ``"train"`` split at the graph's size (seed :data:`CALIBRATION_SEED`; the
+attention and the 1/8 refinement stay in float, see :func:`quantize`), calibrated on
+:data:`CALIBRATION_PAIRS` pairs of the synthetic generator's ``"train"`` split at the graph's size (seed :data:`CALIBRATION_SEED`; the
 ``"val"`` split used for measuring accuracy never meets them). What is not quantized runs in bf16
 on CPUs with native bfloat16, else fp32. Quantizing costs about 10-20 s per size on 2 cores on
 top of the compilation; with a disk cache (``cache_dir``) the quantized graph is kept.
@@ -95,7 +95,7 @@ def calibration_inputs(kind: str, shapes: Sequence[tuple[int, ...]], encode: Cal
         height, width = 8 * h8, 8 * w8
     else:
         b, _, height, width = shapes[0]
-    pairs = calibration_images(height, width, b)
+    pairs = calibration_images(height, width, b, count=CALIBRATION_PAIRS)
     if kind == "pair":
         return pairs
     if kind == "encode":

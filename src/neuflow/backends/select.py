@@ -102,7 +102,8 @@ def open_backend(model: Any = None, *, weights: str | os.PathLike | None = None,
         dev = resolve_device(device) if device is not None else next(model.parameters()).device
     if precision == "int8" and (backend == "torch" or dev.type != "cpu"):
         raise InputError(f"precision 'int8' runs on the OpenVINO backend on the CPU; got backend {backend!r} on "
-                         f"{str(dev)!r}: use backend 'openvino' (or 'auto') on the CPU, or 'bf16' / 'fp16' with PyTorch")
+                         f"{str(dev)!r}: use backend 'openvino' (or 'auto') on the CPU, or 'bf16' / 'fp16' with "
+                         "PyTorch")
     if resolve_backend(backend, dev, prefer_openvino=prefer_openvino, precision=precision) == "openvino":
         if dev.type != "cpu":
             raise InputError(f"backend 'openvino' runs on the CPU; got device {str(device or dev)!r}")

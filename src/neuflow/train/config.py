@@ -39,10 +39,14 @@ class ModelConfig:
             eval mode: running statistics, no updates; what fine-tuning usually wants, and the mode
             in which a multi-process step equals a single-process one exactly), or ``"sync"``
             (SyncBatchNorm across processes; CUDA only).
+        channels_last: keep the weights and input images in channels-last memory format (the same
+            numbers, laid out as oneDNN and cuDNN convolutions prefer: 1.14x faster training steps on
+            2 Sapphire Rapids cores in bf16; benchmarks/README.md).
     """
 
     variant: Literal["neuflow_v1", "neuflow_test"] = "neuflow_v1"
     batch_norm: BatchNormMode = "batch"
+    channels_last: bool = True
 
 
 @dataclass(frozen=True)
@@ -106,13 +110,18 @@ class DataConfig:
 
 @dataclass(frozen=True)
 class OptimConfig:
-    """AdamW and gradient clipping (official: lr 2e-4 in the README command, wd 1e-4, clip 1.0)."""
+    """AdamW and gradient clipping (official: lr 2e-4 in the README command, wd 1e-4, clip 1.0).
+
+    ``fused``: PyTorch's fused AdamW kernel (one pass over all parameters; the same update up to
+    rounding), on the devices that have it (CPU and CUDA).
+    """
 
     lr: float = 4e-4
     weight_decay: float = 1e-4
     betas: tuple[float, float] = (0.9, 0.999)
     eps: float = 1e-8
     grad_clip: float = 1.0
+    fused: bool = True
 
 
 @dataclass(frozen=True)

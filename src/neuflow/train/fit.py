@@ -200,6 +200,8 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
         _check_resume_step(ckpt_path, int(ckpt["step"]), cfg.max_steps)
 
     model = build_model(cfg).to(info.device)
+    memory_format = torch.channels_last if cfg.model.channels_last else torch.contiguous_format
+    model = model.to(memory_format=memory_format)
     if ckpt is not None:
         load_state_dict_checked(model, ckpt["model"], source=str(ckpt_path))
         if int(ckpt["step"]) >= cfg.max_steps:  # == max_steps: this run is complete
@@ -212,7 +214,8 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
         net = DistributedDataParallel(model, device_ids=[info.device.index] if info.device.type == "cuda" else None)
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(params, lr=cfg.optim.lr, betas=cfg.optim.betas, eps=cfg.optim.eps,
-                                  weight_decay=cfg.optim.weight_decay)
+                                  weight_decay=cfg.optim.weight_decay,
+                                  fused=cfg.optim.fused and info.device.type in ("cpu", "cuda") or None)
     scheduler = build_scheduler(optimizer, cfg.schedule, max_steps=cfg.max_steps, val_every=cfg.val.every)
     scaler = torch.amp.GradScaler(info.device.type, enabled=cfg.precision == "fp16")
     step, elapsed, best, last_val = 0, 0.0, {"metric": cfg.val.best, "value": None}, {}
@@ -264,6 +267,7 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
         with _stop_signals() as signals:
             while step < cfg.max_steps:
                 img0, img1, flow, valid = (t.to(info.device, non_blocking=True) for t in next_batch(batches))
+                img0, img1 = (t.contiguous(memory_format=memory_format) for t in (img0, img1))
                 matched.clear()
                 with autocast(cfg.precision, info.device):
                     preds = net(img0, img1, output="all" if aux else "full")

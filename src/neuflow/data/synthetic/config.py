@@ -176,6 +176,8 @@ class PhotometricConfig:
         brightness: largest relative gain change of frame 1 (uniform in +-brightness).
         colour: largest per-channel relative gain change of frame 1.
         gamma: largest log-gamma change of frame 1 (gamma = exp(uniform(+-gamma))).
+        contrast: largest relative contrast change of frame 1 (its levels are stretched about mid-grey
+            by a factor uniform in 1 +- contrast).
         noise_prob: probability of sensor noise; its standard deviation (0..255 units) is
             uniform in [0, noise_std], drawn independently for each frame.
         noise_std: largest noise standard deviation.
@@ -199,6 +201,7 @@ class PhotometricConfig:
     brightness: float = 0.2
     colour: float = 0.05
     gamma: float = 0.2
+    contrast: float = 0.0
     noise_prob: float = 0.5
     noise_std: float = 5.0
     blur_prob: float = 0.25
@@ -214,7 +217,7 @@ class PhotometricConfig:
     def __post_init__(self) -> None:
         for name, high in (("brightness", 0.9), ("colour", 0.9), ("gamma", 1.0), ("noise_prob", 1.0),
                            ("noise_std", 50.0), ("blur_prob", 1.0), ("blur_sigma", 10.0), ("fog_prob", 1.0),
-                           ("fog_density", 1.0), ("layer_brightness", 0.5), ("jpeg_prob", 1.0),
+                           ("fog_density", 1.0), ("layer_brightness", 0.5), ("jpeg_prob", 1.0), ("contrast", 0.9),
                            ("motion_blur_prob", 1.0), ("motion_blur_exposure", 1.0)):
             _number(self, name, 0.0, high)
         _number(self, "jpeg_quality", 1.0, 95.0)

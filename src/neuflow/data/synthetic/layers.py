@@ -200,8 +200,10 @@ def photometric(rng: np.random.Generator, img0: np.ndarray, img1: np.ndarray,
         out0, out1 = fogged
     gain = (1 + rng.uniform(-cfg.brightness, cfg.brightness)) * (1 + rng.uniform(-cfg.colour, cfg.colour, 3))
     gamma = np.exp(rng.uniform(-cfg.gamma, cfg.gamma))
-    if cfg.brightness > 0 or cfg.colour > 0 or cfg.gamma > 0:
+    contrast = 1 + rng.uniform(-cfg.contrast, cfg.contrast) if cfg.contrast > 0 else 1.0
+    if cfg.brightness > 0 or cfg.colour > 0 or cfg.gamma > 0 or cfg.contrast > 0:
         levels = np.arange(256, dtype=np.float64)[:, None] / 255.0
+        levels = np.clip(0.5 + contrast * (levels - 0.5), 0, 1)
         lut = np.empty((256, 4), np.uint8)
         lut[:, :3] = np.clip(255.0 * (levels ** gamma) * gain[None, :], 0, 255).round()
         lut[:, 3] = np.arange(256)
