@@ -97,7 +97,7 @@ def main() -> None:
         key = "full" if scale == 1.0 else "half"
         flows = {n: run(n, img0, img1) for n in models} | {"DIS medium": dis_flow(img0, img1)}
         report["motorcycle"][key] = {n: {k: round(float(v), 4) for k, v in flow_metrics(f, gt, valid).items()
-                                         if k in ("epe", "px1", "px3", "out1", "out3", "1px", "3px")}
+                                         if k in ("epe", "outlier_1px", "outlier_3px", "outlier_5px")}
                                      for n, f in flows.items()}
         radius = float(np.percentile(np.linalg.norm(gt[valid], axis=-1), 99))
         figures[f"motorcycle_{key}"] = [[("frame 0", img0)] + [(n, neuflow.flow_to_color(f, max_radius=radius))

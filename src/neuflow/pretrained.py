@@ -101,7 +101,7 @@ WEIGHTS: dict[str, WeightsInfo] = {w.name: w for w in (
         name="synthetic", file_name="neuflow_synthetic_v1.pt", base_url=None,
         training_data="procedurally generated scenes only (neuflow.data.synthetic)",
         license="Apache-2.0 (this project)",
-        metrics={"motorcycle/full/epe": 3.66, "synthetic/val/epe": 11.04},
+        metrics={"motorcycle/full/epe": 3.41, "motorcycle/half/epe": 2.70, "synthetic/val/epe": 10.23},
         metrics_source="measured by this project (docs/model_card.md)",
         description="bundled default, trained by this project; far less accurate than the official weights"),
 )}

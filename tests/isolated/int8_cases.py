@@ -1,0 +1,57 @@
+"""precision="int8": OpenVINO + NNCF post-training quantization (neuflow.backends.int8)."""
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("openvino")
+pytest.importorskip("nncf")
+
+import neuflow  # noqa: E402
+from neuflow import bench  # noqa: E402
+from neuflow.backends import int8  # noqa: E402
+from neuflow.backends.openvino import OpenVinoFlowModel  # noqa: E402
+
+
+def test_calibration_images_are_synthetic_train_pairs():
+    pairs = int8.calibration_images(64, 96, 2, count=3)
+    assert len(pairs) == 3 and all(a.shape == (2, 3, 64, 96) and b.shape == (2, 3, 64, 96) for a, b in pairs)
+    assert 0 <= float(pairs[0][0].min()) and float(pairs[0][0].max()) <= 255
+    assert not torch.equal(pairs[0][0], pairs[1][0])
+
+
+@pytest.mark.slow
+def test_int8_pair_close_to_fp32_and_disk_cached(model, tmp_path, monkeypatch):
+    monkeypatch.setattr(int8, "CALIBRATION_PAIRS", 2)  # fast; the library calibrates on 8
+    calls = []
+    real = int8.quantize
+    monkeypatch.setattr(int8, "quantize", lambda *a, **k: calls.append(1) or real(*a, **k))
+    x0 = torch.rand(1, 3, 64, 96) * 255
+    x1 = torch.roll(x0, 2, dims=-1)
+    q = OpenVinoFlowModel(model, precision="int8", cache_dir=tmp_path)
+    with torch.inference_mode():
+        ref = model(x0, x1)[-1]
+    flow = q.pair(x0, x1)[-1]
+    assert flow.shape == ref.shape and torch.isfinite(flow).all()
+    assert float((flow - ref).abs().mean()) < 0.25 * float(ref.abs().mean()) + 0.05
+    assert len(calls) == 1
+    assert len(list(tmp_path.glob("pair-int8-*.xml"))) == 1
+    again = OpenVinoFlowModel(model, precision="int8", cache_dir=tmp_path).pair(x0, x1)[-1]
+    assert len(calls) == 1  # read back from the disk cache, not quantized again
+    np.testing.assert_allclose(again.numpy(), flow.numpy(), atol=0.1)
+
+
+@pytest.mark.slow
+def test_int8_through_the_api_and_bench(model, monkeypatch):
+    quantized = []  # the routing is tested here; quantization itself above
+    monkeypatch.setattr(int8, "quantize", lambda ov_model, *a: quantized.append(1) or ov_model)
+    img = np.random.default_rng(0).integers(0, 255, (64, 96, 3), dtype=np.uint8)
+    flow = neuflow.estimate_flow(img, np.roll(img, 1, axis=1), model=model, precision="int8")  # auto: OpenVINO
+    assert flow.shape == (64, 96, 2) and np.isfinite(flow).all()
+    config = bench.BenchConfig(sizes=((64, 64),), backends=("eager", "openvino"), precisions=("fp32", "int8"),
+                               peers=(), memory=False, flops=False, repeats=1, warmup=0, yardstick=False)
+    report = bench.run_benchmark({"neuflow": model}, config)
+    rows = {(r.backend, r.precision): r for r in report.records}
+    assert set(rows) == {("eager", "fp32"), ("openvino", "fp32"), ("openvino", "int8")}  # no eager int8 row
+    assert rows[("openvino", "int8")].median_s is not None and not rows[("openvino", "int8")].note
+    assert len(quantized) == 2  # the API's graph and the bench's
