@@ -11,6 +11,7 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
+from helpers import warp_back
 from neuflow.data.synthetic import images as synthetic_images
 from neuflow.data.synthetic import (MotionConfig, PhotometricConfig, SyntheticConfig, SyntheticFlowDataset,
                                     generate_pair)
@@ -20,13 +21,6 @@ from neuflow.errors import InputError, MissingDependencyError, MissingFileError
 SIZE = (64, 96)
 CLEAN = SyntheticConfig(photometric=PhotometricConfig.none())
 SMALL_BINS = ((3.0, 10.0, 0.5), (10.0, 25.0, 0.5))  # visible motions that fit 96x128 frames
-
-
-def _warp_back(img1: np.ndarray, flow: np.ndarray) -> np.ndarray:
-    """Frame 1 sampled at x + flow(x): float32 [H, W, 3]."""
-    h, w = flow.shape[:2]
-    grid = np.stack(np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32)), -1)
-    return cv2.remap(img1.astype(np.float32), grid + flow, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 def _shifted(mask: np.ndarray, dx: int) -> np.ndarray:
@@ -58,7 +52,7 @@ def test_warping_frame1_back_reproduces_frame0(seed):
     img0 = s["img0"].astype(np.float32)
 
     def err(flow):
-        return np.abs(_warp_back(s["img1"], flow) - img0).mean(-1)[keep].mean()
+        return np.abs(warp_back(s["img1"], flow) - img0).mean(-1)[keep].mean()
 
     warped_err = err(s["flow"])
     unwarped_err = np.abs(s["img1"].astype(np.float32) - img0).mean(-1)[keep].mean()

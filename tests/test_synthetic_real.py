@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
+from helpers import warp_back
 from neuflow.data.synthetic import CameraConfig, MotionConfig, PhotometricConfig, SyntheticConfig, generate_pair
 from neuflow.data.synthetic.render import Layer, render
 from neuflow.data.synthetic.scene import build_scene
@@ -24,19 +25,13 @@ ROOT = Path(__file__).resolve().parents[1]
 SMALL_BINS = ((3.0, 10.0, 0.5), (10.0, 20.0, 0.5))
 
 
-def _warp_back(img1: np.ndarray, flow: np.ndarray) -> np.ndarray:
-    h, w = flow.shape[:2]
-    grid = np.stack(np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32)), -1)
-    return cv2.remap(img1.astype(np.float32), grid + flow, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-
-
 def _warp_errors(s: dict) -> tuple[float, float, float]:
     """Mean |frame 0 - frame 1 warped by the flow| on visible pixels; unwarped; flow off by one pixel."""
     keep = s["valid"] & ~s["occlusion"]
     img0 = s["img0"].astype(np.float32)
 
     def err(flow):
-        return float(np.abs(_warp_back(s["img1"], flow) - img0).mean(-1)[keep].mean())
+        return float(np.abs(warp_back(s["img1"], flow) - img0).mean(-1)[keep].mean())
 
     off = np.mean([err(s["flow"] + np.float32(d)) for d in ([1, 0], [-1, 0], [0, 1], [0, -1])])
     return err(s["flow"]), float(np.abs(s["img1"].astype(np.float32) - img0).mean(-1)[keep].mean()), float(off)

@@ -8,8 +8,8 @@ import sys
 from .. import bench
 from .._fileio import atomic_path
 from ..models import VARIANT_ALIASES, VARIANTS
-from .args import size_arg
 from . import positive_int
+from .args import add_weights_arg, size_arg
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -40,8 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-flops", action="store_true", help="skip FLOP counting")
     p.add_argument("--budget-gb", type=float, default=8.0, help="memory budget for the largest batch (GB)")
     p.add_argument("--no-yardstick", action="store_true", help="skip the matmul yardstick")
-    p.add_argument("--weights", help="checkpoint path or weights name: things, sintel, synthetic "
-                                      "(default: the bundled weights, else random weights)")
+    add_weights_arg(p, default_text="the bundled weights, else random weights")
     p.add_argument("--model", default="neuflow_v1", choices=(*VARIANTS, *VARIANT_ALIASES),
                    help="architecture when no weights file is used (neuflow_test: the tiny test variant; "
                         "neuflow: another name of neuflow_v1)")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from .args import add_weights_arg
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -12,9 +13,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "view) with the bundled default weights and write one picture: both frames, the "
                     "colour-coded flow, and the warping error next to the error without warping.")
     parser.add_argument("-o", "--output", default="demo.png", help="picture to write (default: demo.png)")
-    parser.add_argument("--weights", default=None,
-                        help="weights instead of the bundled default: a checkpoint path or a name "
-                             "(things, sintel, synthetic; see neuflow weights list)")
+    add_weights_arg(parser)
     parser.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
     parser.set_defaults(func=_run)
 

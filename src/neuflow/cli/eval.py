@@ -10,8 +10,8 @@ from .._fileio import atomic_path
 from ..data.registry import DATASETS, NAMES, PROTOCOLS
 from ..evaluate import EvalResult, build_dataset, evaluate
 from ..options import COMPUTE_PRECISIONS, EVAL_BACKENDS, PADDINGS, RESOLUTIONS
-from .args import size_arg
 from . import positive_int
+from .args import add_weights_arg, size_arg
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -28,8 +28,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="Sintel / Things pass: clean (default), final or both")
     p.add_argument("--kitti-flow", default="flow_occ", choices=("flow_occ", "flow_noc"),
                    help="KITTI ground truth: all pixels (flow_occ) or non-occluded only (flow_noc)")
-    p.add_argument("--weights", help="checkpoint path or weights name: things, sintel, synthetic "
-                                      "(default: the bundled weights)")
+    add_weights_arg(p)
     p.add_argument("--resolution", default="full", choices=RESOLUTIONS,
                    help="full resolution, or the 1/8-resolution protocol (errors in 1/8 pixels)")
     p.add_argument("--padding", choices=PADDINGS, help="override the dataset's padding mode")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..options import ONNX_EXPORTERS, PADDINGS
+from .args import add_weights_arg
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -17,8 +18,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Export to ONNX, run onnx.checker, and compare ONNX Runtime with PyTorch on the bundled real "
                     "pair (fails above 1e-3 px). For TensorRT: trtexec --onnx=FILE --fp16 --saveEngine=FILE.engine")
     onnx.add_argument("-o", "--output", required=True, help="the .onnx file to write")
-    onnx.add_argument("--weights", default=None, help="checkpoint path or weights name: things, sintel, "
-                                                           "synthetic (default: the bundled weights)")
+    add_weights_arg(onnx)
     onnx.add_argument("--height", type=int, required=True, help="input height (static) / check height (dynamic)")
     onnx.add_argument("--width", type=int, required=True, help="input width (static) / check width (dynamic)")
     onnx.add_argument("--dynamic", action="store_true",

@@ -10,6 +10,7 @@ from pathlib import Path
 from ..backends import AUTO_OPENVINO_MIN_FRAMES
 from ..backends.openvino import CACHE_ENV
 from ..options import BACKENDS, BAD_FRAME_ACTIONS, FLOW_OUTPUTS, OUTPUT_FORMATS, PADDINGS, PRECISIONS, VIDEO_SCALES
+from .args import add_weights_arg
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -25,9 +26,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "video named after the input, e.g. walk_flow.mp4; H.264 with imageio-ffmpeg installed, "
                              "else mp4v); default: flo")
     backend = parser.add_argument_group("model")
-    backend.add_argument("--weights", default=None,
-                         help="checkpoint path (official .pth, project file, ptlflow .ckpt) or weights name: "
-                              "things, sintel, synthetic (default: the bundled weights; neuflow weights list)")
+    add_weights_arg(backend)
     backend.add_argument("--backend", choices=BACKENDS, default="auto",
                          help=f"auto (default): onnxruntime with --onnx; else openvino on the CPU when installed and "
                               f"the input has {AUTO_OPENVINO_MIN_FRAMES} frames or more, or is a camera (it compiles "

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from ..options import BAD_FRAME_ACTIONS
 from ..submit import SUBMIT_DATASETS
+from .args import add_weights_arg
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -22,8 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="the dataset's folder (holding test/ or testing/), or a folder holding it as Sintel/, "
                         "KITTI/ or KittiFlow/")
     p.add_argument("-o", "--output", required=True, type=Path, help="the submission folder (created if needed)")
-    p.add_argument("--weights", help="checkpoint path or weights name: things, sintel, synthetic "
-                                      "(default: the bundled weights)")
+    add_weights_arg(p)
     p.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
     p.add_argument("--on-bad-frame", choices=BAD_FRAME_ACTIONS, default="stop",
                    help="unreadable frame: stop with an error naming it (default), or skip its pair, list it and "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from ..pretrained import list_weights
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -21,7 +22,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="continue exactly from a training checkpoint, a run folder, or 'auto' (the latest "
                              "checkpoint of the config's out_dir, if any)")
     parser.add_argument("--init", metavar="WEIGHTS", help="start from these weights (official .pth accepted, or a "
-                        "weights name: things, sintel, synthetic)")
+                        f"weights name: {', '.join(list_weights())})")
     parser.add_argument("--overwrite", action="store_true",
                         help="start a new run in an out_dir that holds one, deleting its checkpoints (without it, "
                              "and without --resume, such a folder is refused)")
