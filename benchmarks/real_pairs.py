@@ -27,6 +27,7 @@ import numpy as np
 import neuflow
 from neuflow.data.motorcycle import motorcycle_pair
 from neuflow.metrics import flow_metrics
+from neuflow.viz import warp_image
 
 
 def dis_flow(img0: np.ndarray, img1: np.ndarray) -> np.ndarray:
@@ -38,9 +39,10 @@ def dis_flow(img0: np.ndarray, img1: np.ndarray) -> np.ndarray:
 
 def warp_error(img0: np.ndarray, img1: np.ndarray, flow: np.ndarray) -> float:
     h, w = flow.shape[:2]
-    grid = np.stack(np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32)), -1) + flow
-    back = cv2.remap(img1.astype(np.float32), grid, None, cv2.INTER_LINEAR)
-    inside = (grid[..., 0] >= 0) & (grid[..., 0] <= w - 1) & (grid[..., 1] >= 0) & (grid[..., 1] <= h - 1)
+    back = warp_image(img1.astype(np.float32), flow)
+    x = np.arange(w, dtype=np.float32)[None, :] + flow[..., 0]
+    y = np.arange(h, dtype=np.float32)[:, None] + flow[..., 1]
+    inside = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
     return float(np.abs(back - img0.astype(np.float32)).mean(-1)[inside].mean())
 
 

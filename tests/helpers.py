@@ -117,8 +117,6 @@ def make_dataset_trees(root: Path, *, torchvision: bool = False) -> Path:
 
 
 def warp_back(img1: np.ndarray, flow: np.ndarray) -> np.ndarray:
-    """Frame 1 sampled at x + flow(x): float32 [H, W, 3] (replicated borders)."""
-    import cv2
-    h, w = flow.shape[:2]
-    grid = np.stack(np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32)), -1)
-    return cv2.remap(img1.astype(np.float32), grid + flow, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    """Frame 1 sampled at x + flow(x): float32 [H, W, 3] (replicated borders; :func:`neuflow.viz.warp_image`)."""
+    from neuflow.viz import warp_image
+    return warp_image(img1.astype(np.float32), flow)
