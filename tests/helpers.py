@@ -1,8 +1,12 @@
-"""Small helpers shared by several test modules: a list dataset and fake dataset trees."""
+"""Small helpers shared by several test modules: a list dataset, fake dataset trees, a loopback server."""
 
 from __future__ import annotations
 
+import contextlib
+import http.server
+import threading
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import torch
@@ -120,3 +124,15 @@ def warp_back(img1: np.ndarray, flow: np.ndarray) -> np.ndarray:
     """Frame 1 sampled at x + flow(x): float32 [H, W, 3] (replicated borders; :func:`neuflow.viz.warp_image`)."""
     from neuflow.viz import warp_image
     return warp_image(img1.astype(np.float32), flow)
+
+
+@contextlib.contextmanager
+def loopback_server(handler: type[http.server.BaseHTTPRequestHandler]) -> Iterator[str]:
+    """An HTTP server on 127.0.0.1 (a free port, in a thread) answering with ``handler``; yields its URL."""
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    try:
+        yield f"http://127.0.0.1:{httpd.server_address[1]}"
+    finally:
+        httpd.shutdown()
+        httpd.server_close()

@@ -20,10 +20,12 @@ LAYERS: dict[str, int] = {
     # 0 foundation: errors, the option vocabulary, boundary checks, file writing, numerics helpers
     "neuflow._version": 0, "neuflow.errors": 0, "neuflow.options": 0, "neuflow._checks": 0,
     "neuflow._fileio": 0, "neuflow._memory": 0, "neuflow._limits": 0, "neuflow._layout": 0,
-    "neuflow._bounded": 0, "neuflow._imageheader": 0, "neuflow._download": 0, "neuflow.configs": 0, "neuflow.precision": 0,
+    "neuflow._bounded": 0, "neuflow._imageheader": 0, "neuflow._download": 0, "neuflow._torchfile": 0,
+    "neuflow._threads": 0,
+    "neuflow.configs": 0, "neuflow.precision": 0,
     # 1 core: file formats, metrics, pictures, the network, weights
     "neuflow.io": 1, "neuflow.metrics": 1, "neuflow.viz": 1, "neuflow.models": 1, "neuflow.checkpoint": 1,
-    "neuflow.pretrained": 1, "neuflow.video": 1,
+    "neuflow.pretrained": 1, "neuflow.video": 1, "neuflow.variational": 1,
     # 2 data: datasets, transforms, the synthetic generator, the dataset registry
     "neuflow.data": 2,
     # 3 backends: the FlowBackend interface and its torch / OpenVINO / ONNX Runtime implementations

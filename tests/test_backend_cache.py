@@ -186,3 +186,69 @@ def test_int8_needs_openvino_on_the_cpu(model):
         neuflow.estimate_flow(img0, img1, model=model, device="cpu", precision="int8", backend="torch")
     with pytest.raises(InputError, match="precision 'int8' runs on the OpenVINO backend"):
         TorchBackend(model, device="cpu", precision="int8")
+
+
+@pytest.fixture
+def openvino_calls(monkeypatch):
+    """Counts of OpenVINO graph conversions and pair calls."""
+    pytest.importorskip("openvino")
+    from neuflow.backends.openvino import OpenVinoFlowModel
+
+    calls = {"convert": 0, "pair": 0}
+    convert, pair = OpenVinoFlowModel._convert, OpenVinoFlowModel.pair
+
+    def counting_convert(self, *args, **kwargs):
+        calls["convert"] += 1
+        return convert(self, *args, **kwargs)
+
+    def counting_pair(self, *args, **kwargs):
+        calls["pair"] += 1
+        return pair(self, *args, **kwargs)
+    monkeypatch.setattr(OpenVinoFlowModel, "_convert", counting_convert)
+    monkeypatch.setattr(OpenVinoFlowModel, "pair", counting_pair)
+    return calls
+
+
+def test_warm_up_compiles_once_for_a_passed_model(emulated_bf16, openvino_calls):
+    """On a CPU without bf16 a caller's eval-mode model runs as is in fp32; its warmed-up graph is kept."""
+    model = neuflow.neuflow_test().eval()
+    assert neuflow.warm_up(64, 96, model=model, device="cpu") == "openvino"
+    assert openvino_calls == {"convert": 1, "pair": 1} and backend_cache.cache_size() == 1
+    img0, img1 = _frames()
+    flow = neuflow.estimate_flow(img0, img1, model=model, device="cpu")
+    assert openvino_calls == {"convert": 1, "pair": 2}  # the warmed-up graph ran: nothing compiled again
+    on_torch = neuflow.estimate_flow(img0, img1, model=model, device="cpu", backend="torch")
+    np.testing.assert_allclose(flow, on_torch, atol=1e-3)  # OpenVINO fp32 against PyTorch fp32
+    del model
+    import gc
+
+    gc.collect()
+    assert backend_cache.cache_size() == 0  # the entry went with its model: the cache held it weakly
+
+
+def test_switch_after_50_calls_for_a_passed_model(emulated_bf16, openvino_calls, model):
+    img0, img1 = _frames()
+    for _ in range(SwitchingBackend(TorchBackend(model), lambda: None).switch_after - 1):
+        neuflow.estimate_flow(img0, img1, model=model, device="cpu")
+    assert openvino_calls == {"convert": 0, "pair": 0} and backend_cache.cache_size() == 1
+    neuflow.estimate_flow(img0, img1, model=model, device="cpu")  # the 50th call compiles and runs OpenVINO
+    neuflow.estimate_flow(img0, img1, model=model, device="cpu")
+    assert openvino_calls == {"convert": 1, "pair": 2}
+
+
+def test_weakly_held_model_gone(model):
+    backend = TorchBackend(neuflow.neuflow_test().eval(), device="cpu", precision="fp32", weak_model=True)
+    with pytest.raises(RuntimeError, match="the model of this TorchBackend has been deleted"):
+        backend.network
+    kept = TorchBackend(model, device="cpu", precision="bf16", weak_model=True)  # a bf16 copy: its own, held
+    assert kept.network is not model and next(kept.network.parameters()).dtype == torch.bfloat16
+
+
+def test_stream_keeps_its_model_alive(emulated_bf16):
+    """The cache holds a caller's fp32 model weakly; a FlowStream made with a temporary model still runs."""
+    stream = neuflow.FlowStream(neuflow.neuflow_test().eval(), device="cpu")
+    import gc
+
+    gc.collect()
+    img0, img1 = _frames()
+    assert stream.push(img0) is None and stream.push(img1).shape == (64, 96, 2)

@@ -16,6 +16,7 @@ from neuflow import bench
 from neuflow.checkpoint import default_weights_path, save_weights
 from neuflow.cli import main
 from neuflow.errors import InputError
+from neuflow.precision import cpu_has_native_bf16
 
 SIZE = (48, 64)
 
@@ -61,7 +62,8 @@ def test_neuflow_records_carry_flops_memory_and_ratios(report):
         assert r.effective_gflops_per_s == pytest.approx(r.gflops * r.fps)
         assert r.matmul_gflops_per_s == report.yardstick_gflops_per_s["fp32"]  # one size: its own yardstick
         assert r.fraction_of_matmul == pytest.approx(r.effective_gflops_per_s / r.matmul_gflops_per_s)
-    assert set(report.yardstick_gflops_per_s) == {"fp32", "bf16"}
+    # fp32, and bf16 only where this CPU computes it natively (an emulated bf16 yardstick is timed only if asked)
+    assert set(report.yardstick_gflops_per_s) == {"fp32"} | ({"bf16"} if cpu_has_native_bf16() else set())
     assert all(v > 0 for v in report.yardstick_gflops_per_s.values())
 
 
@@ -218,3 +220,70 @@ def test_prepared_backend_and_failure_notes():
     assert fp16.median_s is None and fp16.note.startswith("failed: ") and "fp16" in fp16.note
     backend = bench.bench_backend(neuflow.neuflow_test(), "prepared", "bf16")
     assert backend.cast == "weights" and next(backend.network.parameters()).dtype == torch.bfloat16
+
+
+def test_yardstick_times_an_emulated_precision_only_when_asked(emulated_bf16, monkeypatch):
+    from neuflow.bench import run as bench_run
+    from neuflow.bench.records import matmul_size
+
+    cpu = torch.device("cpu")
+    assert bench_run.yardstick_precisions(("fp32", "int8"), cpu) == ["fp32"]  # no bf16 yardstick on such a CPU
+    with pytest.warns(UserWarning, match="precision 'bf16' is emulated on this CPU"):
+        assert bench_run.yardstick_precisions(("fp32", "bf16"), cpu) == ["fp32", "bf16"]  # asked: timed, and said
+    assert matmul_size(cpu, "bf16") == 512 and matmul_size(cpu, "fp32") == 2048  # the emulated multiply is smaller
+    timed = []
+    monkeypatch.setattr(bench_run, "matmul_step", lambda p, device, n: timed.append((p, n)) or (lambda: None))
+    config = bench.BenchConfig(sizes=((32, 48),), precisions=("fp32",), peers=(), memory=False, flops=False,
+                               warmup=0, repeats=1)
+    report = bench.run_benchmark({"neuflow": neuflow.neuflow_test()}, config)
+    assert timed == [("fp32", 2048)] and set(report.yardstick_gflops_per_s) == {"fp32"}
+    assert "flags:" in report.markdown()  # the CPU is named beside the table
+
+
+def test_yardstick_on_a_cpu_with_native_bf16(monkeypatch):
+    import neuflow.precision as precision
+    from neuflow.bench import run as bench_run
+
+    monkeypatch.setattr(precision, "_no_native_bf16_reason", lambda: None)
+    precision.cpu_has_native_bf16.cache_clear()
+    try:
+        assert bench_run.yardstick_precisions(("fp32",), torch.device("cpu")) == ["fp32", "bf16"]
+    finally:
+        precision.cpu_has_native_bf16.cache_clear()
+
+
+def test_refinement_rows_beside_the_network():
+    """A row with the refinement for every full-output NeuFlow row; its ratio includes the network."""
+    config = bench.BenchConfig(sizes=(SIZE,), modes=("pair", "stream"), outputs=("full", "s8"), precisions=("fp32",),
+                               threads=1, warmup=0, repeats=1, peers=(), memory=False, flops=False,
+                               refines=("none", "variational", "auto"))  # auto: none for random weights
+    report = bench.run_benchmark({"neuflow": neuflow.neuflow_test()}, config, accuracy=_accuracy_set())
+    rows = {(r.mode, r.output, r.refine): r for r in report.records}
+    assert set(rows) == {(m, o, "none") for m in ("pair", "stream") for o in ("full", "s8")} | {
+        ("pair", "full", "variational"), ("stream", "full", "variational")}
+    assert rows[("pair", "full", "none")].time_ratio_to_neuflow == pytest.approx(1.0)
+    refined = rows[("pair", "full", "variational")]
+    assert refined.time_ratio_to_neuflow > 0 and refined.epe is not None
+    assert refined.epe != rows[("pair", "full", "none")].epe
+    assert "| fp32 | variational |" in report.markdown()
+    with pytest.raises(InputError, match="unknown refine 'fast'"):
+        bench.BenchConfig(refines=("fast",)).check()
+
+
+def test_cli_eval_refine(tmp_path, capsys):
+    pytest.importorskip("neuflow.data.synthetic")
+    weights = tmp_path / "tiny.pt"
+    save_weights(weights, neuflow.neuflow_test())
+    epe = {}
+    for refine in ("none", "variational"):
+        rc = main(["eval", "--dataset", "synthetic", "--count", "2", "--size", "48x64", "--weights", str(weights),
+                   "--no-progress", "--refine", refine, "--json", str(tmp_path / f"{refine}.json")])
+        assert rc == 0
+        data = json.loads((tmp_path / f"{refine}.json").read_text())
+        epe[refine] = data["metrics"]["epe"]
+        assert (data["settings"]["refine"] == "none") == (refine == "none")
+    assert epe["none"] != epe["variational"]
+    capsys.readouterr()
+    assert main(["eval", "--dataset", "synthetic", "--count", "1", "--size", "48x64", "--weights", str(weights),
+                 "--no-progress", "--resolution", "s8", "--refine", "variational"]) == 2
+    assert "refine runs on the full-resolution flow" in capsys.readouterr().err

@@ -54,7 +54,11 @@ def test_two_images_every_per_pair_format(weights, model, frames, tmp_path):
     for name, atol in (("a.flo", 1e-5), ("a.npy", 1e-5), ("a_kitti.png", 1 / 64)):
         flow, _ = read_flow(out / name)
         np.testing.assert_allclose(flow, want, atol=atol, err_msg=name)
-    np.testing.assert_array_equal(read_image(out / "a_color.png"), flow_to_color(want))
+    color = read_image(out / "a_color.png")
+    np.testing.assert_array_equal(color, flow_to_color(read_flow(out / "a.flo")[0]))  # the colours of the flow written
+    # the two call paths may differ in the last bits of the flow (channels-last or not, AVX2 or AVX-512 kernels):
+    # 1e-5 px moves a colour by far less than one 8-bit level, so at most one level apart after rounding
+    assert np.abs(color.astype(int) - flow_to_color(want).astype(int)).max() <= 1
 
 
 def test_folder_natural_sort_and_batching(weights, model, frames, tmp_path):
@@ -174,8 +178,8 @@ def test_bad_frame_in_a_folder_stops_or_is_skipped(weights, frames, tmp_path, ca
         write_image(folder / f"{i}.png", frame)
     (folder / "2.png").write_bytes(b"broken")
     assert infer(weights, folder, "-o", tmp_path / "stop", "-f", "npy") == 2
-    one_error(capsys, "2.png: cannot decode as an image (6 bytes): corrupt, truncated or not an image format OpenCV "
-                      "reads (pass --on-bad-frame skip to skip unreadable frames)")
+    one_error(capsys, "2.png: cannot decode as an image (6 bytes): corrupt, truncated or not an image format neuflow "
+                      "reads (PNG, JPEG, BMP, PPM/PGM, TIFF, WebP) (pass --on-bad-frame skip to skip unreadable frames)")
     assert files(tmp_path / "stop") == ["0.npy"]  # complete pairs before the bad frame; no temporary files
     assert read_flow(tmp_path / "stop" / "0.npy")[0].shape == (H, W, 2)
     assert infer(weights, folder, "-o", tmp_path / "skip", "-f", "npy", "--on-bad-frame", "skip") == 0
@@ -245,3 +249,31 @@ def test_broken_video_frame_stops_or_is_skipped(weights, frames, tmp_path, capsy
     captured = capsys.readouterr()
     assert "2 flow(s) written" in captured.out and "1 unreadable frame(s) skipped" in captured.out
     assert files(tmp_path / "skip") == ["clip_000000.npy", "clip_000003.npy"]
+
+
+def test_refine_option(weights, model, frames, tmp_path):
+    """--refine none is the network's flow, variational the refined one; auto is none for a file the
+    weights registry does not know."""
+    folder = tmp_path / "frames"
+    for i, frame in enumerate(frames[:3]):
+        write_image(folder / f"f{i}.png", frame)
+    flows = {}
+    for refine in ("none", "variational", "auto"):
+        assert infer(weights, folder, "-o", tmp_path / refine, "-f", "npy", "--refine", refine) == 0
+        flows[refine] = [read_flow(tmp_path / refine / f"f{i}.npy")[0] for i in range(2)]
+    for i in range(2):
+        want = estimate_flow(frames[i], frames[i + 1], model=model, refine="variational")
+        np.testing.assert_allclose(flows["variational"][i], want, atol=1e-3)
+        np.testing.assert_allclose(flows["none"][i], estimate_flow(frames[i], frames[i + 1], model=model), atol=1e-5)
+        np.testing.assert_array_equal(flows["auto"][i], flows["none"][i])
+    assert np.abs(flows["variational"][0] - flows["none"][0]).max() > 0.01
+
+
+def test_demo_shows_the_refined_flow_beside_the_network(tmp_path, capsys):
+    assert main(["demo", "-o", str(tmp_path / "v.png"), "--refine", "variational", "--device", "cpu"]) == 0
+    text = capsys.readouterr().out
+    assert "variational refinement; the network alone:" in text
+    assert main(["demo", "-o", str(tmp_path / "n.png"), "--refine", "none", "--device", "cpu"]) == 0
+    assert "the network alone" not in capsys.readouterr().out
+    refined, plain = read_image(tmp_path / "v.png"), read_image(tmp_path / "n.png")
+    assert refined.shape[0] == plain.shape[0] and refined.shape[1] > 1.2 * plain.shape[1]  # one more column

@@ -106,7 +106,9 @@ def test_disk_cache_skips_the_export_later_and_rebuilds_bad_entries(model, tmp_p
         ref = model(img0, img1)[-1]
     first = OpenVinoFlowModel(model, precision="fp32", threads=1, cache_dir=cache)(img0, img1)[-1]
     entries = sorted(p.name for p in cache.iterdir() if p.is_file())
-    assert [p.split(".")[-1] for p in entries] == ["bin", "xml"] and entries[0].startswith("pair-")
+    # the graph (.xml + .bin) and its compiled model (.blob), each with a manifest of digests (.json)
+    assert sorted(p.split(".")[-1] for p in entries) == ["bin", "blob", "json", "json", "xml"]
+    assert entries[0].startswith("pair-")
     assert not [p for p in cache.iterdir() if p.name.startswith(".tmp")]  # the temporary folder is gone
 
     def no_export(*args, **kwargs):
@@ -124,10 +126,12 @@ def test_disk_cache_skips_the_export_later_and_rebuilds_bad_entries(model, tmp_p
     with pytest.raises(AssertionError, match="exported again"):
         OpenVinoFlowModel(other, precision="fp32", threads=1)(img0, img1)
 
-    xml = cache / entries[1]
+    xml = next(cache.glob("pair-*.xml"))
     xml.write_text("<net truncated")
+    next(cache.glob("pair-*.blob")).unlink()
     monkeypatch.undo()
-    rebuilt = OpenVinoFlowModel(model, precision="fp32", threads=1, cache_dir=cache)(img0, img1)[-1]
+    with pytest.warns(UserWarning, match="does not match the digests recorded when it was written"):
+        rebuilt = OpenVinoFlowModel(model, precision="fp32", threads=1, cache_dir=cache)(img0, img1)[-1]
     assert float((rebuilt - ref).abs().max()) <= ATOL * max(1.0, float(ref.abs().max()))
     assert xml.read_text().startswith("<?xml")  # rewritten
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -66,3 +68,45 @@ def test_resolve_device():
     if not torch.cuda.is_available():
         with pytest.raises(neuflow.InputError, match="no CUDA GPU is available"):
             resolve_device("cuda")
+
+
+def test_onednn_isa_cap_means_no_native_bf16(monkeypatch):
+    """ONEDNN_MAX_CPU_ISA below AVX512_CORE_BF16 (how an AVX2-only CPU is imitated) turns native bf16 off."""
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX2")
+    assert "ONEDNN_MAX_CPU_ISA=AVX2 limits oneDNN" in neuflow.precision._no_native_bf16_reason()
+    assert "(ONEDNN_MAX_CPU_ISA=AVX2)" in neuflow.precision.cpu_features()
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "avx512_core_amx")  # a cap above bf16 leaves the flags to decide
+    reason = neuflow.precision._no_native_bf16_reason()
+    assert reason is None or "no AMX-BF16 or AVX512-BF16" in reason
+
+
+def test_bf16_on_a_cpu_without_it_warns_once_with_the_reason(emulated_bf16, model):
+    img = np.random.default_rng(0).integers(0, 255, (64, 96, 3), dtype=np.uint8)
+    with pytest.warns(UserWarning, match=r"precision 'bf16' is emulated on this CPU \(a test imitates a CPU without "
+                                         r"bfloat16\), so it runs several times slower than fp32"):
+        neuflow.estimate_flow(img, img, model=model, device="cpu", precision="bf16", backend="torch")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # once per process: no second warning
+        neuflow.estimate_flow(img, img, model=model, device="cpu", precision="bf16", backend="torch")
+        assert resolve_precision("auto", "cpu") == "fp32"  # auto never picks an emulated precision
+
+
+def test_bf16_warning_on_the_command_line(tmp_path):
+    """A real run with oneDNN capped at AVX2 (a CPU without bf16, as neuflow sees it): one warning line."""
+    import os
+    import subprocess
+    import sys
+
+    from neuflow.checkpoint import save_weights
+
+    torch.manual_seed(0)
+    save_weights(tmp_path / "tiny.pt", neuflow.neuflow_test())
+    proc = subprocess.run([sys.executable, "-m", "neuflow", "eval", "--dataset", "synthetic", "--count", "1", "--size",
+                           "64x96", "--weights", str(tmp_path / "tiny.pt"), "--precision", "bf16", "--threads", "1",
+                           "--no-progress"], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "ONEDNN_MAX_CPU_ISA": "AVX2"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    warned = [line for line in proc.stderr.splitlines() if "warning" in line.lower()]
+    assert warned == ["neuflow eval: warning: precision 'bf16' is emulated on this CPU (ONEDNN_MAX_CPU_ISA=AVX2 "
+                      "limits oneDNN to instructions without bfloat16), so it runs several times slower than fp32 "
+                      "(8x measured on an AMD EPYC Zen 3); use precision 'fp32', or 'auto', which picks fp32 here"]

@@ -10,7 +10,6 @@ import io
 import os
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,7 @@ import pytest
 import torch
 
 import neuflow
+from helpers import loopback_server
 from neuflow import pretrained
 from neuflow._download import download_verified
 from neuflow.checkpoint import load_model, read_checkpoint
@@ -72,12 +72,8 @@ def server(official):
         "/notstate/neuflow_things.pth": (200, not_state.getvalue(), None),
         "/wrongkeys/neuflow_things.pth": (200, wrong_keys.getvalue(), None),
     }
-    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _Handler)
-    thread = threading.Thread(target=httpd.serve_forever, daemon=True)
-    thread.start()
-    yield f"http://127.0.0.1:{httpd.server_address[1]}"
-    httpd.shutdown()
-    httpd.server_close()
+    with loopback_server(_Handler) as url:
+        yield url
 
 
 @pytest.fixture

@@ -80,3 +80,20 @@ def test_submit_errors(model, tmp_path, capsys):
     assert main(["submit", "--dataset", "sintel", "--root", str(tmp_path / "none"), "-o", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("neuflow submit: error: ")
+
+
+def test_refine_option(model, tmp_path):
+    make_kitti(tmp_path / "KITTI", n=1)
+    weights = tmp_path / "tiny.pt"
+    save_weights(weights, model)
+    images = tmp_path / "KITTI" / "testing" / "image_2"
+    img0, img1 = read_image(images / "000000_10.png"), read_image(images / "000000_11.png")
+    for refine in ("none", "variational"):
+        out = tmp_path / refine
+        assert main(["submit", "--dataset", "kitti", "--root", str(tmp_path), "-o", str(out), "--weights",
+                     str(weights), "--no-progress", "--refine", refine]) == 0
+        want = estimate_flow(img0, img1, model=model, precision="fp32", padding="kitti", refine=refine)
+        flow, _ = read_flow(out / "flow" / "000000_10.png")
+        assert np.abs(flow - want).max() <= 1 / 64 + 1e-3
+    with pytest.raises(InputError, match="refine must be one of none, variational, auto"):
+        submit("kitti", tmp_path, tmp_path / "x", model=model, refine="on")

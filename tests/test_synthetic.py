@@ -13,7 +13,7 @@ from torch.utils.data import DataLoader
 
 from helpers import warp_back
 from neuflow.data.synthetic import images as synthetic_images
-from neuflow.data.synthetic import (MotionConfig, PhotometricConfig, SyntheticConfig, SyntheticFlowDataset,
+from neuflow.data.synthetic import (MotionConfig, PhotometricConfig, StereoConfig, SyntheticConfig, SyntheticFlowDataset,
                                     generate_pair)
 from neuflow.data.synthetic.textures import TEXTURES, procedural_texture
 from neuflow.errors import InputError, MissingDependencyError, MissingFileError
@@ -147,6 +147,41 @@ def test_stereo_scenes_move_horizontally_only():
         assert (u >= -1e-3).all() or (u <= 1e-3).all()
 
 
+def test_stereo_disparities_from_ranges_put_the_background_behind_and_ground_planes_slant():
+    stereo = StereoConfig(background=(10.0, 20.0), nearer=(5.0, 15.0), max_disparity=30.0)
+    cfg = SyntheticConfig(stereo_share=1.0, stereo=stereo, photometric=PhotometricConfig.none())
+    for seed in range(4):
+        flow = generate_pair(seed, SIZE, cfg)["flow"]
+        u = np.abs(flow[..., 0])
+        assert np.abs(flow[..., 1]).max() < 1e-3
+        assert 10.0 * 0.85 <= u.min() and u.max() <= 30.0 * 1.15  # the slant moves the border by <= 10 %
+        assert np.median(u) < 20.0 * 1.1  # most pixels are background, which is the farthest layer
+    ground = SyntheticConfig(stereo_share=1.0, num_foreground=(0, 0), photometric=PhotometricConfig.none(),
+                             stereo=StereoConfig(background=(20.0, 20.0), ground_share=1.0))
+    u = np.abs(generate_pair(0, SIZE, ground)["flow"][..., 0])
+    assert u[-1].mean() == pytest.approx(20.0, abs=1e-3) and u[0].mean() < 0.86 * 20.0  # grows down the image
+    assert np.ptp(u[:, 0]) > 5 * np.ptp(u[0])  # it varies along the rows, not across them
+
+
+def test_spokes_are_thin_and_old_four_shape_configs_still_load():
+    from neuflow.data.synthetic.layers import shape_mask
+
+    masks = [shape_mask(np.random.default_rng(i), "spokes", 40.0) for i in range(8)]
+    assert all(0.02 < (m > 127).mean() < 0.5 for m in masks)  # lines and a rim, not a filled disc
+    old = SyntheticConfig(shape_weights=(0.0, 0.0, 0.0, 1.0))  # a 4-weight config: bars only, no spokes
+    assert generate_pair(0, SIZE, old)["img0"].shape[:2] == SIZE
+    spokes = dataclasses.replace(CLEAN, shape_weights=(0, 0, 0, 0, 1.0), num_foreground=(3, 3),
+                                 background=MotionConfig(displacement_bins=SMALL_BINS),
+                                 foreground=MotionConfig(displacement_bins=SMALL_BINS))
+    s = generate_pair(3, (96, 128), spokes)
+    keep = s["valid"] & ~s["occlusion"]
+    img0 = s["img0"].astype(np.float32)
+    warped = np.abs(warp_back(s["img1"], s["flow"]) - img0).mean(-1)[keep].mean()
+    off = np.mean([np.abs(warp_back(s["img1"], s["flow"] + np.float32(d)) - img0).mean(-1)[keep].mean()
+                   for d in ([1, 0], [-1, 0], [0, 1], [0, -1])])
+    assert warped < 0.65 * off, (warped, off)  # the flow of the thin structures is exact to the pixel
+
+
 STILL = SyntheticConfig(num_foreground=(1, 3), background=MotionConfig.translation_only(((0.0, 0.0, 1.0),)),
                         foreground=MotionConfig.translation_only(((0.0, 0.0, 1.0),)), stereo_share=0.0,
                         photometric=PhotometricConfig.none())
@@ -264,7 +299,9 @@ def test_dataloader_workers_yield_distinct_deterministic_samples():
     (lambda: SyntheticConfig(num_foreground=(5, 2)), r"SyntheticConfig\.num_foreground must be a \(min, max\)"),
     (lambda: SyntheticConfig(num_foreground=(1.5, 2)), r"num_foreground .*integers"),
     (lambda: SyntheticConfig(object_size=(0.2, 0.1)), r"SyntheticConfig\.object_size"),
-    (lambda: SyntheticConfig(shape_weights=(1.0, 1.0)), r"shape_weights must be 4 non-negative numbers"),
+    (lambda: SyntheticConfig(shape_weights=(1.0, 1.0)), r"shape_weights must be 5 non-negative numbers"),
+    (lambda: StereoConfig(background=(50.0, 7.0)), r"StereoConfig\.background must be a \(min, max\) pair"),
+    (lambda: StereoConfig(ground_share=2.0), r"StereoConfig\.ground_share must be a finite number in \[0, 1\]"),
     (lambda: SyntheticConfig(texture_weights=(0.0,) * 5), r"texture_weights .*positive sum"),
     (lambda: SyntheticConfig(stereo_share=1.5), r"SyntheticConfig\.stereo_share must be a finite number in \[0, 1\]"),
     (lambda: SyntheticConfig(photometric=None), r"photometric must be a PhotometricConfig"),

@@ -54,7 +54,7 @@ def test_config_errors(tmp_path):
         load_config(None, ["optim.lrr=1"])
     with pytest.raises(InputError, match=r"data\.batch_size must be an integer, got 'eight'"):
         load_config(None, ["data.batch_size=eight"])
-    with pytest.raises(InputError, match=r"precision must be one of 'fp32', 'bf16', 'fp16', got 'fp8'"):
+    with pytest.raises(InputError, match=r"precision must be one of 'auto', 'fp32', 'bf16', 'fp16', got 'fp8'"):
         load_config(None, ["precision=fp8"])
     with pytest.raises(InputError, match=r"data\.crop must be at least 32x32 .* got \[16, 96\]"):
         load_config(None, ["data.crop=[16,96]"])

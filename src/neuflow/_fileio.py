@@ -10,8 +10,8 @@ folder and renamed onto the target when complete. Rules:
   of a process into a folder removes temporary files of that name pattern that no live writer
   holds (left behind by a killed write). Nothing else is ever removed;
 * :func:`check_writable_dir` probes a folder with a new, exclusively created file (it never
-  follows a symbolic link planted there), and :func:`check_not_input` refuses an output that is
-  one of the command's inputs.
+  follows a symbolic link planted there), and :func:`check_not_input` / :func:`check_outputs_not_inputs`
+  refuse an output that is one of the command's inputs.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import stat
 import tempfile
 import threading
 from pathlib import Path
-from typing import Iterator, Mapping
+from typing import Iterable, Iterator, Mapping
 
 try:
     import fcntl
@@ -32,7 +32,8 @@ except ImportError:  # pragma: no cover - not POSIX: no locks, no clean-up of le
 
 from .errors import OutputError
 
-__all__ = ["OutputError", "atomic_path", "atomic_write_bytes", "check_not_input", "check_writable_dir", "same_file"]
+__all__ = ["OutputError", "atomic_path", "atomic_write_bytes", "check_not_input", "check_outputs_not_inputs",
+           "check_writable_dir", "same_file", "sweep_leftovers"]
 
 #: Names of this module's temporary files (tempfile.mkstemp's 8 random characters).
 TMP_NAME = re.compile(r"^\..+\.(neuflow-)?[a-z0-9_]{8}\.tmp(\.[^./]*)?$")
@@ -62,7 +63,7 @@ def _check_target(path: Path) -> None:
                           "(or where nothing is)")
 
 
-def _sweep_leftovers(folder: Path) -> None:
+def sweep_leftovers(folder: Path) -> None:
     """Remove temporary files of this module in ``folder`` that no live writer holds (once per process)."""
     if fcntl is None:
         return
@@ -140,6 +141,30 @@ def check_not_input(output: str | os.PathLike, inputs: Mapping[str, str | os.Pat
                               "overwrite an input; write to another path")
 
 
+def check_outputs_not_inputs(outputs: Iterable[str | os.PathLike | None], inputs: Iterable[str | os.PathLike],
+                             *, hint: str = "write to another path") -> None:
+    """Refuse, before anything is written, when one of ``outputs`` is one of ``inputs``: the same
+    path once symbolic links (of the file or of any folder above it) are resolved, or the same file
+    through a hard link."""
+    paths: dict[str, str | os.PathLike] = {}
+    inodes: dict[tuple[int, int], str | os.PathLike] = {}
+    for source in inputs:
+        paths.setdefault(os.path.realpath(source), source)
+        with contextlib.suppress(OSError):
+            info = os.stat(source)
+            inodes.setdefault((info.st_dev, info.st_ino), source)
+    for out in outputs:
+        if out is None:
+            continue
+        hit = paths.get(os.path.realpath(out))
+        if hit is None:
+            with contextlib.suppress(OSError):
+                info = os.stat(out)
+                hit = inodes.get((info.st_dev, info.st_ino))
+        if hit is not None:
+            raise OutputError(f"the output {out} would overwrite the input {hit}: refusing; {hint}")
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, *, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path next to ``path``; rename it onto ``path`` on success.
@@ -161,7 +186,7 @@ def atomic_path(path: str | os.PathLike, *, suffix: str | None = None) -> Iterat
             raise OutputError(f"cannot create output folder {parent}: {exc.strerror or exc}") from exc
     suffix = path.suffix if suffix is None else suffix
     _check_target(path)
-    _sweep_leftovers(parent)
+    sweep_leftovers(parent)
     try:
         fd, tmp = _locked_tmp(parent, path.stem, suffix)
     except OSError as exc:

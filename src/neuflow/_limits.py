@@ -1,7 +1,8 @@
 """Size limits on untrusted files, and the one OpenCV reads at import (no heavy imports here).
 
 :data:`MAX_IMAGE_PIXELS` is the largest image (W*H) :func:`neuflow.io.read_image` decodes; the
-``NEUFLOW_MAX_PIXELS`` environment variable overrides it (read on every call). The size is taken from
+``NEUFLOW_MAX_PIXELS`` environment variable overrides it (read on every call). :func:`max_image_bytes`
+bounds what an image or video frame decodes to in bytes (bit depth and channels counted). The size is taken from
 the decoder's own header query (Pillow's lazy open) before anything is decoded. OpenCV has a limit
 of its own, read once from ``OPENCV_IO_MAX_IMAGE_PIXELS`` when ``cv2`` is first imported;
 :func:`limit_opencv` (run by ``import neuflow``) sets that variable to the same limit when it is
@@ -19,6 +20,9 @@ from .errors import InputError
 MAX_IMAGE_PIXELS = 100_000_000
 #: Environment variable that overrides :data:`MAX_IMAGE_PIXELS`.
 ENV_MAX_PIXELS = "NEUFLOW_MAX_PIXELS"
+#: Decoded bytes per pixel of the limit: an image (or video frame) may decode to no more bytes than an
+#: 8-bit RGB image of :func:`max_image_pixels` pixels (300 MB by default), whatever its depth and channels.
+BYTES_PER_LIMIT_PIXEL = 3
 _OPENCV_ENV = "OPENCV_IO_MAX_IMAGE_PIXELS"
 
 #: OpenCV's own pixel limit, when neuflow set it (or saw it set) before cv2 was imported; None if unknown.
@@ -40,6 +44,11 @@ def max_image_pixels() -> int:
         raise InputError(f"{ENV_MAX_PIXELS}={raw[:40]!r} must be a positive whole number of pixels "
                          f"(W*H, e.g. {MAX_IMAGE_PIXELS})")
     return value
+
+
+def max_image_bytes() -> int:
+    """The decoded-size limit in force: :data:`BYTES_PER_LIMIT_PIXEL` bytes per pixel of :func:`max_image_pixels`."""
+    return BYTES_PER_LIMIT_PIXEL * max_image_pixels()
 
 
 def limit_opencv() -> None:

@@ -23,7 +23,8 @@ from ._memory import available_bytes, gib, inference_bytes
 from .backends import FlowBackend, cached_backend, check_output, open_backend
 from .errors import InputError
 from .models import FrameFeatures, Padding
-from .options import BACKENDS, FLOW_OUTPUTS, PADDINGS, PRECISIONS, FlowOutput, Precision, check_choice
+from .options import BACKENDS, FLOW_OUTPUTS, PADDINGS, PRECISIONS, FlowOutput, Precision, Refine, check_choice
+from .variational import VariationalParams, gray_images, refine_batch, resolve_refine
 
 __all__ = ["FlowStream", "estimate_flow", "resized_size", "to_image_tensor", "warm_up"]
 
@@ -112,17 +113,19 @@ def _resize_flow(flow: Tensor, size: tuple[int, int]) -> Tensor:
 
 
 class _Runner:
-    """What :func:`estimate_flow` and :class:`FlowStream` share: the backend, resizing, the output."""
+    """What :func:`estimate_flow` and :class:`FlowStream` share: the backend, resizing, the refinement, the output."""
 
     def __init__(self, model: Any, weights: str | os.PathLike | None, device: str | torch.device | None,
                  precision: Precision, output: FlowOutput, max_side: int | None, scale: float | None,
-                 padding: str, backend: str = "torch", value_range: Any = None, lazy_openvino: bool = False) -> None:
+                 padding: str, backend: str = "torch", value_range: Any = None, lazy_openvino: bool = False,
+                 refine: Refine | VariationalParams = "none") -> None:
         self.value_range = check_value_range(value_range)
         check_choice("precision", precision, PRECISIONS)
         check_choice("output", output, FLOW_OUTPUTS)
         check_choice("padding", padding, PADDINGS)
         check_choice("backend", backend, BACKENDS)
         resized_size(1024, 1024, max_side=max_side, scale=scale)  # validate the options early
+        resolve_refine(refine)  # checked before any model is loaded
         if model is not None and weights is not None:
             raise InputError("give model or weights, not both")
         # loaded, prepared and compiled models are kept between calls (neuflow.backends.cache)
@@ -130,12 +133,16 @@ class _Runner:
         tag = "lazy" if lazy_openvino and backend == "auto" else ""
         self.backend: FlowBackend = cached_backend(build, model, weights=weights, backend=backend, device=device,
                                                    precision=precision, tag=tag)
+        self._model = model  # the cache holds a caller's model weakly: a FlowStream keeps it alive
         check_output(self.backend, output)
         self.device = self.backend.device
         self.output, self.max_side, self.scale, self.padding = output, max_side, scale, padding
+        #: the stage after the network (None: none); "auto" reads the weights of the backend's network
+        self.refine = resolve_refine(refine, self.backend.network)
 
-    def prepare(self, images: Sequence[Any], names: Sequence[str]) -> tuple[Tensor, tuple[int, int]]:
-        """Images -> (one batch ``[N, 3, h, w]`` on the device at the network's size, input ``(H, W)``)."""
+    def prepare(self, images: Sequence[Any], names: Sequence[str]) -> tuple[Tensor, tuple[int, int], Any]:
+        """Images -> (one batch ``[N, 3, h, w]`` on the device at the network's size, input ``(H, W)``,
+        the grey frames float32 ``[N, H, W]`` on the CPU for the refinement, or None without one)."""
         tensors = [to_image_tensor(img, name) for img, name in zip(images, names)]
         shapes = {tuple(t.shape[-2:]) for t in tensors}
         if len(shapes) > 1:
@@ -150,7 +157,8 @@ class _Runner:
         if self.value_range is not None and self.value_range != (0.0, 255.0):
             low, high = self.value_range
             x = (x - low) * (255.0 / (high - low))  # the network takes 0..255
-        return _resize_images(x, net_size), size
+        gray = gray_images(x) if self.refine is not None else None
+        return _resize_images(x, net_size), size, gray
 
     def _check_memory(self, n_images: int, size: tuple[int, int], net_size: tuple[int, int]) -> None:
         """Refuse inputs whose conversion and network pass would not fit in the device's memory."""
@@ -182,12 +190,21 @@ class _Runner:
         flows = self.backend.pair(x0, x1, output=self.output, padding=self.padding)
         return self.full_flow(flows, *x0.shape[-2:])
 
+    def refined(self, flow: Tensor, size: tuple[int, int], gray: Any) -> Tensor:
+        """The network's flows ``[N, 2, h, w]`` -> at the input size, refined where asked
+        (:mod:`neuflow.variational`) between the grey frames ``gray[i]`` and ``gray[i + 1]``; the
+        network's flows as they are without a refinement."""
+        if self.refine is None:
+            return flow
+        return refine_batch(gray[:-1], gray[1:], _resize_flow(flow.float(), size), self.refine)
+
 
 def estimate_flow(img0: Any, img1: Any, *, model: Any = None, weights: str | os.PathLike | None = None,
                   device: str | torch.device | None = None, precision: Precision = "auto",
                   output: FlowOutput = "full", max_side: int | None = None, scale: float | None = None,
                   padding: str = "sintel", backend: str = "auto", return_tensor: bool = False,
-                  value_range: tuple[float, float] | None = None) -> np.ndarray | Tensor:
+                  value_range: tuple[float, float] | None = None,
+                  refine: Refine | VariationalParams = "auto") -> np.ndarray | Tensor:
     """Optical flow from ``img0`` to ``img1``.
 
     Args:
@@ -207,8 +224,9 @@ def estimate_flow(img0: Any, img1: Any, *, model: Any = None, weights: str | os.
         precision: ``"auto"`` (default: the fastest measured for the device, bf16 on CPUs with
             AMX/AVX512-BF16, fp16 on CUDA, else fp32), ``"fp32"``, ``"bf16"``, ``"fp16"`` (CUDA) or
             ``"int8"`` (OpenVINO on the CPU, post-training quantization: :mod:`neuflow.backends.int8`);
-            see :mod:`neuflow.precision`. A model whose weights are in another dtype or
-            on another device is run as a converted copy (the given model is not changed).
+            see :mod:`neuflow.precision` (``"bf16"`` on a CPU that only emulates it warns once:
+            it is several times slower than fp32 there). A model whose weights are in another dtype
+            or on another device is run as a converted copy (the given model is not changed).
         output: ``"full"`` (convex upsampling, the model's output) or ``"s8"`` (the 1/8 flow
             upsampled bilinearly: faster, blurrier edges). Both return the input resolution.
         max_side: shrink the images so that the longer side is at most this before the network
@@ -227,6 +245,14 @@ def estimate_flow(img0: Any, img1: Any, *, model: Any = None, weights: str | os.
         value_range: ``(low, high)`` of float images, e.g. ``(0, 1)``; they are mapped to the 0..255
             the network takes. None (default): 0..255, and float input with values in 0..1 is
             refused. Float values outside the range (e.g. mean/std-normalised images) are refused.
+        refine: the stage after the network, at the input resolution (:mod:`neuflow.variational`):
+            ``"auto"`` (default: what the weights registry records for the weights in use,
+            :attr:`neuflow.pretrained.WeightsInfo.refine`; ``"none"`` for weights it does not know,
+            such as your own checkpoints or an ONNX file), ``"none"`` (the network's flow, bit for
+            bit), ``"variational"`` (OpenCV's variational refinement, coarse to fine, with the
+            default :class:`~neuflow.variational.VariationalParams`), or a ``VariationalParams``.
+            It runs on the CPU with as many OpenCV threads as PyTorch has; CUDA flows come back
+            on their device.
 
     Returns:
         float32 ``[H, W, 2]`` NumPy flow in pixels of the input images (channel 0 = x, 1 = y), or
@@ -240,10 +266,10 @@ def estimate_flow(img0: Any, img1: Any, *, model: Any = None, weights: str | os.
         ((64, 96, 2), dtype('float32'))
     """
     runner = _Runner(model, weights, device, precision, output, max_side, scale, padding, backend, value_range,
-                     lazy_openvino=True)
-    x, size = runner.prepare([img0, img1], ["img0", "img1"])
+                     lazy_openvino=True, refine=refine)
+    x, size, gray = runner.prepare([img0, img1], ["img0", "img1"])
     with torch.inference_mode():
-        flow = runner.pair_flow(x[:1], x[1:])
+        flow = runner.refined(runner.pair_flow(x[:1], x[1:]), size, gray)
     if return_tensor:  # [1, 2, H, W] at the input size, on the input's device
         out = _resize_flow(flow.float(), size).to(img0.device if isinstance(img0, Tensor) else "cpu")
         out = out.clone() if out.is_inference() else out  # a plain tensor: in-place use allowed
@@ -296,7 +322,8 @@ class FlowStream:
     two encodes. The flows equal :func:`estimate_flow` on each consecutive pair.
 
     Args: as :func:`estimate_flow` (``model``, ``weights``, ``device``, ``precision``, ``output``,
-        ``max_side``, ``scale``, ``padding``, ``backend``, ``value_range``). All frames must have the same size.
+        ``max_side``, ``scale``, ``padding``, ``backend``, ``value_range``, ``refine``). All frames must
+        have the same size.
 
     Threads: :meth:`push`, :meth:`push_many` and :meth:`reset` hold a lock, so calls from several
     threads are serialised (each flow is then from the frame pushed just before it, whichever
@@ -318,9 +345,10 @@ class FlowStream:
                  device: str | torch.device | None = None, precision: Precision = "auto",
                  output: FlowOutput = "full", max_side: int | None = None, scale: float | None = None,
                  padding: str = "sintel", backend: str = "torch",
-                 value_range: tuple[float, float] | None = None) -> None:
+                 value_range: tuple[float, float] | None = None,
+                 refine: Refine | VariationalParams = "auto") -> None:
         self._runner = _Runner(model, weights, device, precision, output, max_side, scale, padding, backend,
-                               value_range)
+                               value_range, refine=refine)
         self._lock = threading.RLock()
         self.reset()
 
@@ -328,6 +356,7 @@ class FlowStream:
         """Forget the previous frame (e.g. after a cut); the next push returns None."""
         with self._lock:
             self._previous: FrameFeatures | Tensor | None = None
+            self._previous_gray: np.ndarray | None = None  # the last frame in grey, for the refinement
             self._size: tuple[int, int] | None = None
             self.frames_seen = 0
 
@@ -356,12 +385,15 @@ class FlowStream:
     def _push_many(self, frames: Sequence[Any]) -> list[np.ndarray]:
         names = [f"frame {self.frames_seen + i}" for i in range(len(frames))]
         runner = self._runner
-        x, size = runner.prepare(frames, names)
+        x, size, gray = runner.prepare(frames, names)
         if self._size is not None and size != self._size:
             raise InputError(f"{names[0]} has size {size[0]}x{size[1]} but the stream's frames are "
                              f"{self._size[0]}x{self._size[1]} (H x W); call reset() between streams")
         self._size = size
         self.frames_seen += len(frames)
+        if gray is not None:  # the grey frames of every pair: the previous frame's, then these
+            gray = gray if self._previous_gray is None else np.concatenate((self._previous_gray, gray))
+            self._previous_gray = gray[-1:]
         backend = runner.backend
         with torch.inference_mode():
             if not backend.streaming:  # e.g. an ONNX model, without encode/decode: keep the previous image
@@ -380,4 +412,5 @@ class FlowStream:
                 flows = backend.decode(_slice_features(f_all, slice(0, n - 1)),
                                        _slice_features(f_all, slice(1, n)), output=runner.output)
                 flow = runner.full_flow(flows, *x.shape[-2:])
+            flow = runner.refined(flow, size, gray)
         return runner.to_numpy(flow, size)

@@ -26,7 +26,6 @@ import argparse
 import contextlib
 import io
 import os
-import zipfile
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
@@ -36,15 +35,14 @@ from torch import Tensor
 
 from ._bounded import short_repr
 from ._fileio import atomic_path
+from ._torchfile import MAX_INFLATION, check_archive, check_state  # noqa: F401 (MAX_INFLATION: re-exported)
 from .errors import CheckpointError, MissingFileError
 from .models import NeuFlow
-from .pretrained import official_keys, resolve_weights
+from .pretrained import official_keys, registry_name, resolve_weights
 
 #: Name of the weights bundled with the package (trained by this project on synthetic data).
 DEFAULT_WEIGHTS_NAME = "neuflow_synthetic_v1.pt"
 FORMAT = "neuflow"
-#: Most a zip checkpoint's entries may declare, uncompressed, relative to the file's size.
-MAX_INFLATION = 4
 #: Allowed values of each NeuFlow constructor argument in a checkpoint's ``model_config`` (inclusive).
 MODEL_CONFIG_RANGES = {"feature_dim": (1, 512), "num_attention_layers": (0, 16), "ffn_expansion": (1, 16),
                        "refine_radius": (0, 16), "refine_width": (1, 512), "refine_layers": (0, 32),
@@ -69,7 +67,7 @@ def read_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
     path = resolve_weights(path)
     if not path.is_file():
         raise MissingFileError(f"checkpoint not found: {path}")
-    _check_archive(path)
+    check_archive(path)
     try:
         with _allow_namespace():  # ptlflow's Lightning checkpoints keep argparse.Namespace hyper-parameters
             obj = torch.load(path, map_location=map_location, weights_only=True)
@@ -95,39 +93,8 @@ def read_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
                               f"found keys: {keys}")
     state = ckpt["model"]
     ckpt["model"] = official_keys(state)  # module./model./_orig_mod. prefixes removed
-    _check_state(ckpt["model"], path)
+    check_state(ckpt["model"], path)
     return ckpt
-
-
-def _check_archive(path: Path) -> None:
-    """Refuse a zip checkpoint whose entries declare more than :data:`MAX_INFLATION` x its size."""
-    try:
-        if not zipfile.is_zipfile(path):
-            return  # the legacy format, or not a checkpoint: torch.load says which
-        with zipfile.ZipFile(path) as archive:
-            infos = archive.infolist()
-    except (OSError, zipfile.BadZipFile, ValueError, EOFError):
-        return  # torch.load reports the damage
-    size = path.stat().st_size
-    declared = sum(info.file_size for info in infos)
-    if declared > MAX_INFLATION * size + (1 << 20):
-        packed = sum(info.compress_type != zipfile.ZIP_STORED for info in infos)
-        raise CheckpointError(f"{path}: its zip entries declare {declared} bytes uncompressed, more than "
-                              f"{MAX_INFLATION}x the file's {size} bytes ({packed} of {len(infos)} entries "
-                              "compressed; torch.save stores them uncompressed): refused before loading")
-
-
-def _check_state(state: Mapping[Any, Any], path: Path | str) -> None:
-    """Every value a tensor, every floating-point tensor finite."""
-    for key, value in state.items():
-        if not isinstance(value, Tensor):
-            raise CheckpointError(f"{path}: state dict entry {short_repr(key)} is a {type(value).__name__}, "
-                                  "expected a tensor (a state dict maps names to tensors)")
-    for key, value in state.items():
-        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
-            bad = int((~torch.isfinite(value)).sum())
-            raise CheckpointError(f"{path}: weights {short_repr(key)} hold {bad} NaN or infinite value(s) of "
-                                  f"{value.numel()}; such weights give NaN flow (a diverged training run?)")
 
 
 def check_model_config(config: Any, source: str) -> dict[str, int]:
@@ -214,6 +181,10 @@ def load_model(weights: str | os.PathLike | None = None, *, device: str | torch.
         download: fetch a registry file that is not cached yet (nothing downloads otherwise: a
             name not fetched raises :class:`MissingFileError` naming ``neuflow weights fetch``).
 
+    The model remembers the registry entry its file is (``model.weights_name``: ``"synthetic"``...,
+    None for other files), so that ``refine="auto"`` (:func:`neuflow.estimate_flow`) runs the
+    stage the registry records for these weights (:attr:`neuflow.pretrained.WeightsInfo.refine`).
+
     Example:
         >>> model = load_model("things", download=True, device="cuda")  # doctest: +SKIP
         >>> model = load_model("neuflow_things.pth")  # doctest: +SKIP
@@ -227,6 +198,7 @@ def load_model(weights: str | os.PathLike | None = None, *, device: str | torch.
     weights = resolve_weights(weights, download=download)  # a registry name -> its file
     ckpt = read_checkpoint(weights)
     model = model_from_config(ckpt.get("model_config"), ckpt["model"], source=str(weights))
+    model.weights_name = registry_name(weights)  # kept by copies (deepcopy, backends.tracing.cpu_copy)
     model.to(device)
     return model.eval() if eval_mode else model
 

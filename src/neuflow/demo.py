@@ -17,6 +17,8 @@ from .io import write_image
 from .metrics import flow_metrics
 from .models import NeuFlow
 from .precision import resolve_device
+from .options import Refine
+from .variational import refine_flow, resolve_refine
 from .viz import demo_figure
 
 __all__ = ["DemoResult", "demo_pair", "run_demo"]
@@ -24,16 +26,20 @@ __all__ = ["DemoResult", "demo_pair", "run_demo"]
 
 @dataclass(frozen=True)
 class DemoResult:
-    """What :func:`run_demo` wrote: the picture, the EPE against the bundled ground truth, and a
-    notice (non-empty when the weights are untrained)."""
+    """What :func:`run_demo` wrote: the picture, the EPE against the bundled ground truth of the flow
+    :func:`neuflow.estimate_flow` returns with these arguments (refined where ``refine`` says so) and of
+    the network's alone, the refinement that ran (``"none"`` or ``"variational"``), and a notice
+    (non-empty when the weights are untrained)."""
 
     path: Path
     epe: float | None
     notice: str
+    network_epe: float | None = None
+    refine: str = "none"
 
 
 def run_demo(output: str | os.PathLike = "demo.png", *, weights: str | os.PathLike | None = None,
-             device: str | None = None) -> DemoResult:
+             device: str | None = None, refine: Refine = "auto") -> DemoResult:
     """Run the model on the bundled pair and write one labelled picture (see :func:`neuflow.viz.demo_figure`).
 
     Args:
@@ -41,6 +47,8 @@ def run_demo(output: str | os.PathLike = "demo.png", *, weights: str | os.PathLi
         weights: checkpoint; None = the bundled default weights, or, while this install has none,
             a randomly initialised network (the result says so in ``notice``).
         device: where to run (default: cuda if available).
+        refine: the stage after the network, as :func:`neuflow.estimate_flow`; where one runs, the
+            picture shows the refined flow beside the network's.
     """
     output = Path(output)
     if output.suffix.lower() not in (".png", ".jpg", ".jpeg"):
@@ -55,12 +63,21 @@ def run_demo(output: str | os.PathLike = "demo.png", *, weights: str | os.PathLi
                   "Pass --weights CHECKPOINT to use trained weights.")
     else:
         model = checkpoint.load_model(weights, device=dev)
+    params = resolve_refine(refine, model)
     img0, img1, gt, valid = demo_pair()
-    flow = estimate_flow(img0, img1, model=model)
-    epe = flow_metrics(flow.transpose(2, 0, 1), gt.transpose(2, 0, 1), valid)["epe"]
+    flow = estimate_flow(img0, img1, model=model, refine="none")
+    refined = None if params is None else refine_flow(img0, img1, flow, params)
+
+    def epe(f: np.ndarray) -> float:
+        return float(flow_metrics(f.transpose(2, 0, 1), gt.transpose(2, 0, 1), valid)["epe"])
+
     gt_shown = np.where(valid[..., None], gt, np.nan)
-    title = f"NeuFlow v1 on Middlebury Motorcycle (left -> right view), EPE {epe:.2f} px"
+    title = f"NeuFlow v1 on Middlebury Motorcycle (left -> right view), EPE {epe(flow):.2f} px"
+    if refined is not None:
+        title += f", {epe(refined):.2f} px refined"
     if notice:
         title += "  [UNTRAINED WEIGHTS]"
-    write_image(output, demo_figure(img0, img1, flow, gt_flow=gt_shown, title=title))
-    return DemoResult(output, float(epe), notice)
+    write_image(output, demo_figure(img0, img1, flow, gt_flow=gt_shown, title=title, refined_flow=refined,
+                                    refined_label="refined"))
+    return DemoResult(output, epe(flow if refined is None else refined), notice, network_epe=epe(flow),
+                      refine="none" if refined is None else "variational")

@@ -13,6 +13,7 @@ The protocol is written down in ``docs/evaluation.md``. In short:
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator, Sequence
@@ -23,12 +24,15 @@ from torch import Tensor
 from torch.utils.data import Dataset
 from tqdm import tqdm
 
+from ._memory import available_bytes, gib, inference_bytes
 from .backends import FlowBackend, FlowFn, FunctionBackend, TorchBackend
 from .data import registry as _registry
 from .errors import InputError
 from .metrics import METRIC_NAMES, MetricAccumulator
 from .models import NeuFlow
-from .options import COMPUTE_PRECISIONS, PADDINGS, RESOLUTIONS, ComputePrecision, Resolution, check_choice
+from .options import COMPUTE_PRECISIONS, PADDINGS, RESOLUTIONS, ComputePrecision, Refine, Resolution, check_choice
+from .variational import VariationalParams, gray_images, refine_batch, resolve_refine
+from .variational import describe as describe_refine
 
 
 def crop_to_multiple(x: Tensor, *, divisor: int = 16, padding: str = "sintel") -> Tensor:
@@ -125,12 +129,46 @@ def _describe(dataset: Any, i: int) -> str:
     return f"sample {i} ({describe(i)})" if callable(describe) else f"sample {i}"
 
 
+def sample_name(dataset: Any, i: int) -> str:
+    """What the per-image rows call sample ``i``: its first frame, relative to the dataset's root
+    (``training/clean/alley_1/frame_0001.png``), or the dataset's own description, or ``sample i``."""
+    describe = getattr(dataset, "describe", None)
+    info = describe(i) if callable(describe) else None
+    if isinstance(info, dict) and "img0" in info:
+        frame, root = Path(info["img0"]), getattr(dataset, "root", None)
+        root = Path(root) if isinstance(root, (str, os.PathLike)) else None
+        return frame.relative_to(root).as_posix() if root is not None and frame.is_relative_to(root) else str(frame)
+    return str(info) if info else f"sample {i}"
+
+
+def dataset_files(dataset: Any) -> list[str]:
+    """Every file the samples of ``dataset`` are read from (frames, flows, masks), as ``describe`` names them."""
+    describe = getattr(dataset, "describe", None)
+    if not callable(describe):
+        return []
+    files = []
+    for i in range(len(dataset)):
+        info = describe(i)
+        if isinstance(info, dict):
+            files.extend(str(v) for k, v in info.items() if k != "source")
+    return files
+
+
+def _check_memory(backend: FlowBackend, i: int, dataset: Any, height: int, width: int) -> None:
+    """Refuse a sample whose network pass would not fit in the device's memory (before running it)."""
+    need = 2 * height * width * 3 * 4 + inference_bytes(1, height, width)
+    have = available_bytes(backend.device)
+    if have is not None and need > have:
+        raise InputError(f"{_describe(dataset, i)} is {height}x{width} (H x W): its evaluation needs about "
+                         f"{gib(need)} of memory on {backend.device}, but only {gib(have)} is available")
+
+
 @torch.inference_mode()
 def evaluate(model: NeuFlow | FlowBackend | FlowFn, dataset: Sequence, *, padding: str = "sintel",
              max_flow: float | None = None, resolution: Resolution = "full", precision: ComputePrecision = "fp32",
              per_image: bool = False,
-             progress: bool = True, s8_min_valid: float = 0.5, device: str | torch.device | None = None
-             ) -> EvalResult:
+             progress: bool = True, s8_min_valid: float = 0.5, device: str | torch.device | None = None,
+             refine: Refine | VariationalParams = "none") -> EvalResult:
     """Evaluate a model on every sample of ``dataset``.
 
     Args:
@@ -145,13 +183,21 @@ def evaluate(model: NeuFlow | FlowBackend | FlowFn, dataset: Sequence, *, paddin
         max_flow: count only pixels with ``|gt| < max_flow`` (full-resolution pixels; Things: 400).
         resolution: "full" or "s8" (the 1/8 protocol; errors in 1/8-resolution pixels).
         precision: "fp32", or "bf16"/"fp16" autocast (for a NeuFlow; recorded in the settings).
-        per_image: also return each sample's metrics.
+        per_image: also return each sample's metrics, each with its ``"image"`` name (:func:`sample_name`).
         progress: show a progress bar (stderr).
         s8_min_valid: the 1/8 protocol's minimum fraction of valid pixels of a valid cell.
         device: where a non-NeuFlow callable's inputs go (default cpu).
+        refine: the stage after the network (:mod:`neuflow.variational`), full resolution only:
+            ``"none"`` (default: the network alone, as training validation wants), ``"variational"``,
+            a :class:`~neuflow.variational.VariationalParams`, or ``"auto"`` (what the weights
+            registry records for the model's weights; ``neuflow eval``'s default). Recorded in the settings.
 
     Returns:
         :class:`EvalResult` with pooled metrics, ``epe_image_mean`` and the counts.
+
+    Raises:
+        InputError: a sample without ground truth, sizes that do not match, or a sample whose network
+            pass would need more memory than the device has (checked before it runs).
 
     Example:
         >>> from neuflow.data.motorcycle import Motorcycle
@@ -161,6 +207,7 @@ def evaluate(model: NeuFlow | FlowBackend | FlowFn, dataset: Sequence, *, paddin
     check_choice("resolution", resolution, RESOLUTIONS)
     check_choice("padding", padding, PADDINGS)
     check_choice("precision", precision, COMPUTE_PRECISIONS)
+    resolve_refine(refine)  # checked before anything runs
     if isinstance(model, NeuFlow):
         model.eval()
         backend: FlowBackend = TorchBackend(model, precision=precision, cast="autocast")
@@ -170,10 +217,17 @@ def evaluate(model: NeuFlow | FlowBackend | FlowFn, dataset: Sequence, *, paddin
         backend = FunctionBackend(model, device=device)
     if resolution not in backend.outputs:
         raise InputError(f"resolution={resolution!r} needs a NeuFlow model (other methods have no 1/8 output)")
+    params = resolve_refine(refine, backend.network)
+    if params is not None and resolution == "s8":
+        if refine != "auto":
+            raise InputError("refine runs on the full-resolution flow; the 1/8 protocol (resolution='s8') "
+                             "evaluates the network alone: pass refine='none'")
+        params = None
     device = backend.device
     if len(dataset) == 0:
         raise InputError("the dataset is empty")
     acc = MetricAccumulator(max_flow=max_flow if resolution == "full" else None)
+    names: list[str] = []
     for i, sample in _samples(dataset, progress):
         if len(sample) not in (4, 5) or sample[2] is None:
             raise InputError(f"{_describe(dataset, i)} has no ground-truth flow; evaluation needs "
@@ -185,8 +239,12 @@ def evaluate(model: NeuFlow | FlowBackend | FlowFn, dataset: Sequence, *, paddin
         if flow.shape[-2:] != img0.shape[-2:]:
             raise InputError(f"{_describe(dataset, i)}: flow is {list(flow.shape[-2:])} but the images are "
                              f"{list(img0.shape[-2:])}")
+        _check_memory(backend, i, dataset, *img0.shape[-2:])
+        names.append(sample_name(dataset, i) if per_image else "")
         if resolution == "full":
             pred = backend.pair(img0, img1, padding=padding)[-1]
+            if params is not None:
+                pred = refine_batch(gray_images(img0), gray_images(img1), pred, params)
         else:
             img0, img1, flow, valid = (crop_to_multiple(t, padding=padding) for t in (img0, img1, flow, valid))
             occ = None if occ is None else crop_to_multiple(occ, padding=padding)
@@ -198,11 +256,13 @@ def evaluate(model: NeuFlow | FlowBackend | FlowFn, dataset: Sequence, *, paddin
             raise InputError(f"{_describe(dataset, i)}: the prediction has shape {list(pred.shape)}, "
                              f"expected {list(flow.shape)}")
         acc.add(pred.float(), flow, valid, occlusion=occ)
-    settings = {"padding": padding, "max_flow": max_flow, "precision": precision, "resolution": resolution}
+    settings = {"padding": padding, "max_flow": max_flow, "precision": precision, "resolution": resolution,
+                "refine": describe_refine(params)}
     if resolution == "s8":
         settings["s8_min_valid"] = s8_min_valid
     return EvalResult(metrics=acc.result(), resolution=resolution, n_images=len(acc.per_image),
-                      per_image=acc.per_image if per_image else None, settings=settings)
+                      per_image=[{"image": n, **m} for n, m in zip(names, acc.per_image)] if per_image else None,
+                      settings=settings)
 
 
 # ---------------------------------------------------------------- datasets by name

@@ -9,7 +9,6 @@ every file is written atomically. The demo lives in :mod:`neuflow.demo`.
 from __future__ import annotations
 
 import contextlib
-import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,14 +19,15 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ._fileio import atomic_path, check_writable_dir
+from ._fileio import atomic_path, check_outputs_not_inputs, check_writable_dir
 from .api import FlowStream
 from .backends import AUTO_OPENVINO_MIN_FRAMES, open_backend, resolve_backend
-from .errors import FileFormatError, InputError, OutputError
+from .errors import FileFormatError, InputError
 from .io import write_flow, write_image
 from .options import BACKENDS, BAD_FRAME_ACTIONS, OUTPUT_FORMATS, VIDEO_SCALES, BadFrame, VideoScale, check_choice
 from .precision import resolve_device
 from .sources import Source, open_source, video_name
+from .variational import resolve_refine
 from .video import open_video
 from .viz import draw_arrows, flow_to_color
 
@@ -66,7 +66,8 @@ class InferConfig:
             when it is installed and the input has at least :data:`AUTO_OPENVINO_MIN_FRAMES` frames
             or is a camera (its few seconds of compilation pay off after that); else PyTorch. Or
             ``"torch"``, ``"openvino"``, ``"onnxruntime"`` (needs ``onnx``).
-        device, precision, output, max_side, scale, padding: as :func:`neuflow.estimate_flow`.
+        device, precision, output, max_side, scale, padding, refine: as :func:`neuflow.estimate_flow`
+            (``refine="auto"``: the stage the weights registry records for ``weights``; none for an ONNX file).
         batch_size: frame pairs per network call.
         max_radius: fixed colour-wheel radius in pixels for colour PNGs and the MP4 (None: per image
             for PNGs; for the MP4 see ``video_scale``).
@@ -77,7 +78,7 @@ class InferConfig:
         skip_existing: skip pairs whose outputs all exist (and an existing MP4).
         resize_frames: resize frames whose size differs from the first frame (else an error).
         on_bad_frame: "stop" (error) or "skip" (warn, count, go on) for unreadable frames.
-        max_frames: stop after this many frames (for cameras).
+        max_frames: stop after this many frames, of any input (a camera, a video, a folder...).
         fps: frame rate of the MP4 (default: the video's, else 10).
         progress: show a progress bar.
     """
@@ -94,6 +95,7 @@ class InferConfig:
     max_side: int | None = None
     scale: float | None = None
     padding: str = "sintel"
+    refine: Any = "auto"
     batch_size: int = 1
     max_radius: float | None = None
     video_scale: VideoScale = "fixed"
@@ -130,19 +132,16 @@ def _check_options(config: InferConfig) -> None:
         raise InputError(f"max_frames must be at least 2 (a flow needs two frames), got {config.max_frames}")
     if config.fps is not None and not (isinstance(config.fps, (int, float)) and 0 < config.fps < float("inf")):
         raise InputError(f"fps must be a positive number of frames per second, got {config.fps}")
+    resolve_refine(config.refine)
 
 
 def _check_outputs_are_not_inputs(config: InferConfig, source: Source, per_pair: list[str]) -> None:
     """Refuse, before writing anything, when an output path of any pair is one of the input files."""
     files = source.paths or tuple(Path(i) for i in config.inputs if Path(i).is_file())  # frames, or a video
-    inputs = {os.path.realpath(p): p for p in files}
     outputs = [config.output_dir / f"{p.stem}{_SUFFIX[f]}" for p in source.paths for f in per_pair]
     if "mp4" in config.formats:
         outputs.append(config.output_dir / video_name(config.inputs))
-    for out in outputs:
-        if os.path.realpath(out) in inputs:
-            raise OutputError(f"the output {out} would overwrite the input {inputs[os.path.realpath(out)]}: "
-                              "refusing; write to another folder (-o)")
+    check_outputs_not_inputs(outputs, files, hint="write to another folder (-o)")
 
 
 def check_backend(config: InferConfig) -> None:
@@ -265,7 +264,7 @@ def run_infer(config: InferConfig, *, model: Any = None) -> InferSummary:
                            onnx=config.onnx if model is None and name == "onnxruntime" else None,
                            backend=name, device=device, precision=config.precision)
     stream = FlowStream(backend, output=config.output, max_side=config.max_side, scale=config.scale,
-                        padding=config.padding)
+                        padding=config.padding, refine=config.refine)
     summary = InferSummary()
     buffer: list[tuple[str, np.ndarray]] = []
     last: tuple[str, np.ndarray] | None = None  # the frame before ``buffer`` in the stream

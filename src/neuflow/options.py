@@ -51,6 +51,13 @@ PADDINGS: tuple[str, ...] = ("sintel", "kitti")
 #: The flow a caller gets back: ``"full"`` (convex upsampling) or ``"s8"`` (the 1/8 flow, bilinear).
 FlowOutput = Literal["full", "s8"]
 FLOW_OUTPUTS: tuple[str, ...] = ("full", "s8")
+#: The stage after the network (:mod:`neuflow.variational`): ``"none"``, ``"variational"`` (OpenCV's
+#: variational refinement, coarse to fine), or ``"auto"``: what the weights registry records for the
+#: weights in use (:attr:`neuflow.pretrained.WeightsInfo.refine`; ``"none"`` for weights it does not know).
+Refine = Literal["none", "variational", "auto"]
+REFINES: tuple[str, ...] = ("none", "variational", "auto")
+#: The concrete settings (what ``"auto"`` resolves to, and what the registry records).
+REFINE_METHODS: tuple[str, ...] = ("none", "variational")
 #: What :meth:`neuflow.NeuFlow.forward` returns (see there).
 ModelOutput = Literal["full", "s8", "both", "all"]
 MODEL_OUTPUTS: tuple[str, ...] = ("full", "s8", "both", "all")

@@ -5,7 +5,9 @@
 * ``"fp32"``: float32 weights. Exact (within 1e-4 px of the reference model).
 * ``"bf16"``: bfloat16 weights and activations; the flows themselves, global matching, flow
   self-attention, the warp's sampling grid and the convex combination stay in float32. On CPUs
-  with AMX (Intel Sapphire Rapids and newer) this runs the convolutions on the matrix units.
+  with AMX (Intel Sapphire Rapids and newer) this runs the convolutions on the matrix units; on a
+  CPU without native bfloat16 (AVX2 only, e.g. AMD EPYC Zen 3) it is emulated, about 8x slower than
+  fp32, and the first request warns (:func:`warn_if_emulated_bf16`).
 * ``"fp16"``: float16 weights, for CUDA GPUs.
 * ``"auto"``: the fastest measured choice for the device: ``"bf16"`` on CPUs that support
   bfloat16 natively (AMX or AVX512-BF16), ``"fp32"`` on other CPUs, ``"fp16"`` on CUDA.
@@ -19,28 +21,81 @@ from __future__ import annotations
 import contextlib
 import copy
 import functools
+import os
+import warnings
 
 import torch
 
 from .errors import InputError
 from .options import COMPUTE_PRECISIONS, DTYPES, PRECISIONS, ComputePrecision, Precision, check_choice
 
+#: oneDNN's ISA caps (``ONEDNN_MAX_CPU_ISA``, also read by OpenVINO) under which bfloat16 is not native:
+#: everything below ``AVX512_CORE_BF16``. Setting one makes this machine behave as such a CPU.
+_ISA_CAPS_WITHOUT_BF16 = ("SSE41", "AVX", "AVX2", "AVX2_VNNI", "AVX2_VNNI_2", "AVX512_CORE", "AVX512_CORE_VNNI")
+
+
+#: The /proc/cpuinfo flags that decide the speed of each precision (recorded beside benchmark numbers).
+ISA_FLAGS = ("avx2", "avx_vnni", "avx512f", "avx512_vnni", "avx512_bf16", "amx_bf16", "amx_int8")
+
+
+def _cpu_flags() -> set[str] | None:
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as fh:
+            return set(next((line for line in fh if line.startswith("flags")), "").split())
+    except OSError:
+        return None
+
+
+def cpu_features() -> str:
+    """This CPU's flags among :data:`ISA_FLAGS`, and a oneDNN ISA cap if one is set, e.g.
+    ``"avx2 avx512f avx512_bf16 amx_bf16 (ONEDNN_MAX_CPU_ISA=AVX2)"``."""
+    flags = _cpu_flags()
+    text = "unknown" if flags is None else " ".join(f for f in ISA_FLAGS if f in flags) or "no AVX2"
+    caps = [f"{v}={os.environ[v]}" for v in ("ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA") if os.environ.get(v)]
+    return text + (f" ({', '.join(caps)})" if caps else "")
+
+
+def _no_native_bf16_reason() -> str | None:
+    """Why this CPU does not compute bfloat16 natively, or None if it does."""
+    for var in ("ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA"):
+        cap = os.environ.get(var, "").strip().upper()
+        if cap in _ISA_CAPS_WITHOUT_BF16:
+            return f"{var}={cap} limits oneDNN to instructions without bfloat16"
+    flags = _cpu_flags()
+    if flags is None:
+        return "its instruction set is unknown (no /proc/cpuinfo)"
+    if not flags & {"amx_bf16", "avx512_bf16"}:
+        return "this CPU has no AMX-BF16 or AVX512-BF16 (no amx_bf16 or avx512_bf16 in /proc/cpuinfo)"
+    return None
+
 
 @functools.lru_cache(maxsize=None)
 def cpu_has_native_bf16() -> bool:
-    """True if this CPU computes bfloat16 natively (AMX-BF16 or AVX512-BF16)."""
-    try:
-        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as fh:
-            flags = next((line for line in fh if line.startswith("flags")), "")
-    except OSError:
-        return False
-    return any(f in flags.split() for f in ("amx_bf16", "avx512_bf16"))
+    """True if this CPU computes bfloat16 natively (AMX-BF16 or AVX512-BF16), and oneDNN may use it
+    (``ONEDNN_MAX_CPU_ISA`` below ``AVX512_CORE_BF16`` makes it False: that is how an AVX2-only CPU is
+    imitated on a newer one). Read once per process."""
+    return _no_native_bf16_reason() is None
+
+
+_warned_emulated_bf16: list[str] = []
+
+
+def warn_if_emulated_bf16(precision: str, device: str | torch.device = "cpu") -> None:
+    """Warn, once per process, when ``precision`` is bf16 on a CPU that only emulates bfloat16."""
+    if precision != "bf16" or torch.device(device).type != "cpu" or cpu_has_native_bf16() or _warned_emulated_bf16:
+        return
+    _warned_emulated_bf16.append(precision)
+    warnings.warn(f"precision 'bf16' is emulated on this CPU ({_no_native_bf16_reason()}), so it runs several times "
+                  "slower than fp32 (8x measured on an AMD EPYC Zen 3); use precision 'fp32', or 'auto', which picks "
+                  "fp32 here", UserWarning, stacklevel=3)
 
 
 def resolve_precision(precision: str, device: str | torch.device) -> str:
-    """Turn ``"auto"`` into a concrete precision for ``device``; check the name."""
+    """Turn ``"auto"`` into a concrete precision for ``device``; check the name. Warns (once) for
+    ``"bf16"`` on a CPU without native bfloat16."""
     check_choice("precision", precision, PRECISIONS)
     device = torch.device(device)
+    warn_if_emulated_bf16(precision, device)
     if precision == "auto":
         if device.type == "cuda":
             return "fp16"

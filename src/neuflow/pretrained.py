@@ -31,7 +31,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
-from .errors import CheckpointError, InputError, MissingFileError
+from .errors import CheckpointError, DownloadError, InputError, MissingFileError
+from .options import REFINE_METHODS
 
 #: Where the official v1 repository keeps its weight files (its root, branch main).
 OFFICIAL_BASE_URL = "https://github.com/neufieldrobotics/NeuFlow/raw/main"
@@ -54,6 +55,10 @@ class WeightsInfo:
         metrics_source: where the metrics come from.
         sha256: the file's SHA-256, where known (a fetch always verifies by a strict state-dict load).
         description: one line for ``neuflow weights list``.
+        refine: the stage after the network that ``refine="auto"`` (the default of
+            :func:`neuflow.estimate_flow`, :class:`neuflow.FlowStream` and ``--refine``) runs with
+            these weights: ``"variational"`` (:mod:`neuflow.variational`) or ``"none"``; chosen by
+            measurement (``benchmarks/refine_eval.py``), the reason beside each entry.
     """
 
     name: str
@@ -65,6 +70,12 @@ class WeightsInfo:
     metrics_source: str = ""
     sha256: str | None = None
     description: str = ""
+    refine: str = "none"
+
+    def __post_init__(self) -> None:
+        if self.refine not in REFINE_METHODS:
+            raise InputError(f"WeightsInfo {self.name} refine must be one of {', '.join(REFINE_METHODS)}, "
+                             f"got {self.refine!r}")
 
     @property
     def bundled(self) -> bool:
@@ -88,7 +99,13 @@ WEIGHTS: dict[str, WeightsInfo] = {w.name: w for w in (
         training_data="FlyingChairs then FlyingThings3D (C+T)", license="Apache-2.0 (official NeuFlow repository)",
         metrics={"things/test_clean/epe": 3.846, "things/test_final/epe": 3.828, "sintel/train_clean/epe": 1.66,
                  "sintel/train_final/epe": 3.126, "kitti2015/train/epe": 12.4, "kitti2015/train/fl_all": 32.5},
-        metrics_source=_PAPER + ", table I", description="official v1 weights, C+T: for generalisation"),
+        metrics_source=_PAPER + ", table I", description="official v1 weights, C+T: for generalisation",
+        # refine: not measured (the file cannot be fetched offline). "none" by reasoning: trained on
+        # FlyingThings3D with sub-pixel supervision, these weights lack less of what the stage adds, and
+        # its brightness/gradient constancy fails where they are strong (motion blur, fog, occlusion
+        # edges); "none" also keeps the published metrics, which are the network's alone. Measure
+        # with benchmarks/refine_eval.py --weights things once fetched.
+        refine="none"),
     WeightsInfo(
         name="sintel", file_name="neuflow_sintel.pth", base_url=OFFICIAL_BASE_URL,
         training_data="C+T, then a mix of Sintel, KITTI 2015, HD1K and FlyingThings3D",
@@ -96,17 +113,26 @@ WEIGHTS: dict[str, WeightsInfo] = {w.name: w for w in (
         metrics={"things/test_clean/epe": 4.044, "things/test_final/epe": 4.025, "sintel/train_clean/epe": 0.987,
                  "sintel/train_final/epe": 1.294},
         metrics_source=_PAPER + ", table IV (Sintel numbers on data it was trained on)",
-        description="official v1 weights fine-tuned on mixed data: for Sintel-like footage"),
+        description="official v1 weights fine-tuned on mixed data: for Sintel-like footage",
+        refine="none"),  # not measured; the reasons given for "things" hold the more after fine-tuning
     WeightsInfo(
         name="synthetic", file_name="neuflow_synthetic_v1.pt", base_url=None,
         training_data="procedurally generated scenes only (neuflow.data.synthetic)",
         license="Apache-2.0 (this project)",
-        metrics={"motorcycle/full/epe": 3.41, "motorcycle/half/epe": 2.70, "synthetic/val/epe": 10.23},
+        metrics={"motorcycle/full/epe": 3.05, "motorcycle/half/epe": 2.45, "rigid/epe": 1.08,
+                 "synthetic/val/epe": 11.05},
         metrics_source="measured by this project (docs/model_card.md)",
-        description="bundled default, trained by this project; far less accurate than the official weights"),
+        description="bundled default, trained by this project; far less accurate than the official weights",
+        # refine: measured (docs/model_card.md): the stage wins on Motorcycle full and half size, the
+        # synthetic held-out split and the easy rigid split (benchmarks/refine_eval.py)
+        refine="variational"),
 )}
 #: The weights ``load_model(None)`` uses.
 DEFAULT_WEIGHTS = "synthetic"
+#: Most bytes a fetch downloads (a NeuFlow v1 file is about 15 MB): a server that sends more is cut off.
+MAX_DOWNLOAD_BYTES = 64 << 20
+#: Most seconds a whole fetch may take (each wait for the server is bounded by ``timeout`` as well).
+FETCH_DEADLINE = 900.0
 
 
 def list_weights() -> list[str]:
@@ -124,6 +150,41 @@ def weights_info(name: str) -> WeightsInfo:
     if info is None:
         raise InputError(f"unknown weights name {name!r}; known names: {', '.join(WEIGHTS)} (neuflow weights list)")
     return info
+
+
+def registry_name(weights: str | os.PathLike | None) -> str | None:
+    """The registry entry a weights argument stands for, or None for weights the registry does not know.
+
+    None is the default weights; a registry name is itself (unless a file of that spelling
+    exists); a path is the entry whose file (bundled, or fetched into the cache) it is.
+
+    Example:
+        >>> registry_name(None), registry_name("Things"), registry_name("my_run/best.pt")
+        ('synthetic', 'things', None)
+    """
+    if weights is None:
+        return DEFAULT_WEIGHTS
+    if isinstance(weights, str) and weights.lower() in WEIGHTS and not Path(weights).is_file():
+        return weights.lower()
+    if not isinstance(weights, (str, os.PathLike)):
+        return None
+    path = Path(weights)
+    for name in WEIGHTS:
+        known = weights_path(name)
+        try:
+            if known.is_file() and path.is_file() and os.path.samefile(path, known):
+                return name
+        except OSError:
+            continue
+    return None
+
+
+def default_refine(name: str | None) -> str:
+    """What ``refine="auto"`` means for the registry entry ``name`` (e.g. a model's
+    ``weights_name``, set by :func:`neuflow.load_model`): its :attr:`WeightsInfo.refine`, and
+    ``"none"`` for None or a name the registry does not know."""
+    info = WEIGHTS.get(name) if isinstance(name, str) else None
+    return info.refine if info is not None else "none"
 
 
 def neuflow_home() -> Path:
@@ -204,43 +265,61 @@ def resolve_weights(weights: str | os.PathLike | None, *, download: bool = False
                            f"neuflow.load_model({info.name!r}, download=True)")
 
 
-def fetch_weights(name: str, *, force: bool = False, progress: bool = True, timeout: float = 60.0) -> Path:
+def fetch_weights(name: str, *, force: bool = False, progress: bool = True, timeout: float = 60.0,
+                  deadline: float = FETCH_DEADLINE) -> Path:
     """Download the registry file ``name`` into the cache (once) and return its path.
 
     The download goes to a temporary file next to its destination and is renamed into place
-    only after every check has passed: the byte count the server announced, the SHA-256 where
-    the registry knows it, and a strict load of the state dict into a NeuFlow v1. On any
-    failure (HTTP error, truncated or wrong file, Ctrl-C) nothing is left behind.
+    only after every check has passed: at most :data:`MAX_DOWNLOAD_BYTES`, the byte count the
+    server announced, the SHA-256 where the registry knows it, and the checks of every loader (the
+    zip's declared sizes before ``torch.load(weights_only=True)``, tensors only, finite weights)
+    followed by a strict load of the state dict into a NeuFlow v1. On any failure (HTTP error,
+    truncated or wrong file, too slow, Ctrl-C) nothing is left behind. A file already cached is
+    checked the same way (without downloading): a broken one is reported with the ``--force`` fix.
 
     Args:
         name: a registry name (the bundled ``synthetic`` is returned as is).
         force: download again even if the file is cached.
         progress: show a progress bar (stderr).
         timeout: seconds to wait for the server on each read.
+        deadline: seconds the whole download may take.
 
     Raises:
-        DownloadError: the file cannot be downloaded or is not the expected NeuFlow v1 weights.
+        DownloadError: the file cannot be downloaded or is not the expected NeuFlow v1 weights, or
+            the cached file is not usable.
     """
     from ._download import download_verified
+    from ._fileio import sweep_leftovers
 
     info = weights_info(name)
     path = weights_path(info.name)
-    if info.bundled or (path.is_file() and not force):
+    if info.bundled:
         return resolve_weights(info.name)
+    sweep_leftovers(path.parent)  # temporary files of a killed fetch
+    if path.is_file() and not force:
+        try:
+            _verify_weights(path)
+        except CheckpointError as exc:
+            raise DownloadError(f"the cached file is not usable: {exc}; download it again with "
+                                f"`{fetch_command(info.name)} --force`") from exc
+        return path
     assert info.url is not None
     download_verified(info.url, path, sha256=info.sha256, verify=_verify_weights, progress=progress,
-                      timeout=timeout, hint=f"set {URL_ENV} to a mirror, or download {info.file_name} yourself "
-                                            "and pass its path")
+                      timeout=timeout, deadline=deadline, max_bytes=MAX_DOWNLOAD_BYTES,
+                      hint=f"set {URL_ENV} to a mirror, or download {info.file_name} yourself and pass its path")
     return path
 
 
 def _verify_weights(path: Path) -> None:
     """Raise CheckpointError unless ``path`` holds an official-layout state dict (``{'model': ...}`` or
-    bare) that loads strictly into a NeuFlow v1 (read with ``weights_only=True``)."""
+    bare) that passes every loader's checks and loads strictly into a NeuFlow v1 (read with
+    ``weights_only=True``)."""
     import torch
 
+    from ._torchfile import check_archive, check_state
     from .models import NeuFlow
 
+    check_archive(path)
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for corrupt/foreign files
@@ -251,6 +330,7 @@ def _verify_weights(path: Path) -> None:
         keys = ", ".join(sorted(map(str, obj))[:6]) if isinstance(obj, Mapping) else type(obj).__name__
         raise CheckpointError(f"{path} has no state dict (expected {{'model': state_dict}}, the official layout; "
                               f"found {keys})")
+    check_state(state, path)
     try:
         NeuFlow().load_state_dict(official_keys(state), strict=True)
     except RuntimeError as exc:

@@ -1,8 +1,11 @@
 """Frame sources for ``neuflow infer``: two images, a folder or glob of frames (natural sort), a
-video file or a camera, read lazily as RGB ``uint8 [H, W, 3]`` frames.
+video file (an animated GIF too) or a camera, read lazily as RGB ``uint8 [H, W, 3]`` frames.
 
 An unreadable frame comes as a :class:`Frame` with ``image=None`` and the reason, so that the
-caller can stop or skip it; a video or camera ends after :data:`MAX_READ_FAILURES` failed reads in a row.
+caller can stop or skip it; a video or camera ends after :data:`MAX_READ_FAILURES` failed reads in a
+row, and failed reads up to the end of a video are its end (a header's frame count is an estimate).
+A video's or camera's frame size is checked against the image limits (:mod:`neuflow._limits`)
+before any frame is read.
 """
 
 from __future__ import annotations
@@ -18,10 +21,12 @@ from typing import Any, Iterator
 import cv2
 import numpy as np
 
+from ._imageheader import check_decoded_size
 from .errors import FileFormatError, InputError, MissingFileError
 from .io import IMAGE_EXTENSIONS, read_image
+from .video import opencv_path
 
-VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv")
+VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv", ".gif")
 MAX_READ_FAILURES = 10  # consecutive failed reads after which a video or camera counts as ended
 
 
@@ -94,24 +99,54 @@ def _image_frames(paths: list[Path]) -> Iterator[Frame]:
 
 def _capture_frames(cap: cv2.VideoCapture, prefix: str, total: int | None,
                     what: str) -> Iterator[Frame]:
-    index, failures = 0, 0
+    """The frames of an open capture. A failed read counts as an unreadable frame only once a later read
+    succeeds: failures up to the end are the end of the video (a header's frame count is an estimate,
+    too high for many variable-frame-rate files), reported in one warning."""
+    index, pending = 0, []
     try:
         while total is None or index < total:
             ok, frame = cap.read()
             name, where = f"{prefix}_{index:06d}", f"{what} frame {index}"
+            index += 1
             if ok:
-                failures = 0
-                yield Frame(name, where, cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
-            elif total is None or failures >= MAX_READ_FAILURES:
-                if total is not None:
-                    warnings.warn(f"{what}: stopped at frame {index} of {total}: {failures} frames in a row unreadable")
+                yield from pending
+                pending.clear()
+                yield Frame(name, where, cv2.cvtColor(frame, cv2.COLOR_BGR2RGB, dst=frame))  # in place: no copy
+            elif total is None:
                 return
             else:
-                failures += 1
-                yield Frame(name, where, None, f"{where} cannot be decoded")
-            index += 1
+                pending.append(Frame(name, where, None, f"{where} cannot be decoded"))
+                if len(pending) > MAX_READ_FAILURES:
+                    warnings.warn(f"{what}: stopped at frame {index - len(pending)} of {total}: {len(pending)} "
+                                  "frames in a row unreadable")
+                    return
+        if pending:
+            warnings.warn(f"{what}: frames {index - len(pending)} to {total - 1} of the {total} its header counts "
+                          "cannot be read: taken as the end of the video (that count is an estimate, too high for "
+                          "many variable-frame-rate files)")
     finally:
         cap.release()
+
+
+#: Bytes per pixel of a decoder's frame, by the pixel format OpenCV reports (``CAP_PROP_CODEC_PIXEL_FORMAT``);
+#: :data:`_OTHER_DECODER_BYTES` for the others (16-bit 4:4:4).
+_DECODER_BYTES = {b"I420": 1.5, b"IYUV": 1.5, b"YV12": 1.5, b"NV12": 1.5, b"NV21": 1.5, b"422P": 2, b"YUY2": 2,
+                  b"UYVY": 2, b"444P": 3, b"BGR\x18": 3, b"RGB\x18": 3, b"BGRA": 4, b"RGBA": 4, b"ARGB": 4,
+                  b"ABGR": 4, b"Y800": 1, b"GREY": 1}
+_OTHER_DECODER_BYTES = 6
+
+
+def _check_frame_size(cap: cv2.VideoCapture, what: str) -> None:
+    """Refuse a capture whose frames are larger than the pixel limit, or whose decoder's frame and the
+    BGR frame OpenCV makes of it hold more bytes than the decoded-bytes limit (before any frame is read)."""
+    width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    code = int(cap.get(cv2.CAP_PROP_CODEC_PIXEL_FORMAT)) & 0xFFFFFFFF
+    decoder = _DECODER_BYTES.get(code.to_bytes(4, "little"), _OTHER_DECODER_BYTES)
+    try:
+        check_decoded_size(what, width, height, decoder + 3, what="its header")
+    except FileFormatError:
+        cap.release()
+        raise
 
 
 def video_name(inputs: tuple[str, ...] | list[str]) -> str:
@@ -143,6 +178,7 @@ def open_source(inputs: tuple[str, ...], output_dir: Path | None = None) -> Sour
             cap = cv2.VideoCapture(int(spec))
             if not cap.isOpened():
                 raise InputError(f"cannot open camera {spec}")
+            _check_frame_size(cap, f"camera {spec}")
             return Source(_capture_frames(cap, f"camera{spec}", None, f"camera {spec}"), None,
                            cap.get(cv2.CAP_PROP_FPS) or None)
         path = Path(spec)
@@ -167,9 +203,11 @@ def open_source(inputs: tuple[str, ...], output_dir: Path | None = None) -> Sour
         if path.suffix.lower() not in VIDEO_EXTENSIONS:
             raise InputError(f"one input file must be a video ({', '.join(VIDEO_EXTENSIONS)}), got {path}; "
                              "for images pass two files, a folder or a glob")
-        cap = cv2.VideoCapture(str(path))
+        with opencv_path(path) as name:  # the capture holds the file open from here on
+            cap = cv2.VideoCapture(name)
         if not cap.isOpened():
             raise FileFormatError(f"cannot open video {path}: not a video, or a codec OpenCV cannot decode")
+        _check_frame_size(cap, f"video {path}")
         count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
         return Source(_capture_frames(cap, path.stem, count if count > 0 else None, f"video {path}"),
                        count if count > 0 else None, cap.get(cv2.CAP_PROP_FPS) or None)

@@ -9,9 +9,10 @@
 The dataset's folders come from :mod:`neuflow.data.registry` (``root`` may be the dataset's own
 folder or a folder holding it as ``Sintel/``, ``KITTI/`` or torchvision's ``KittiFlow/``); the
 padding follows each dataset's protocol (Sintel: even, KITTI: bottom). Every file is written
-atomically. An unreadable frame stops the run with an error naming the file, or, with
-``on_bad_frame="skip"``, is listed in :attr:`SubmitSummary.skipped` (the submission is then
-incomplete: ``neuflow submit`` exits with 1).
+atomically, and a run whose outputs would overwrite one of its frames (an output folder that is, or
+links into, the dataset) is refused before anything is written. An unreadable frame stops the run
+with an error naming the file, or, with ``on_bad_frame="skip"``, is listed in
+:attr:`SubmitSummary.skipped` (the submission is then incomplete: ``neuflow submit`` exits with 1).
 
 Example:
     >>> summary = submit("sintel", "datasets", "submission/")  # doctest: +SKIP
@@ -28,12 +29,13 @@ from typing import Any
 
 from tqdm import tqdm
 
-from ._fileio import check_writable_dir
+from ._fileio import check_outputs_not_inputs, check_writable_dir
 from .api import estimate_flow
 from .data import registry
 from .errors import FileFormatError, InputError
 from .io import write_flow
 from .options import BAD_FRAME_ACTIONS, BadFrame, check_choice
+from .variational import resolve_refine
 
 __all__ = ["SUBMIT_DATASETS", "SubmitSummary", "submission_path", "submit"]
 
@@ -73,7 +75,7 @@ def submission_path(dataset: str, output_dir: str | os.PathLike, img0: str | os.
 
 def submit(dataset: str, root: str | os.PathLike, output_dir: str | os.PathLike, *, model: Any = None,
            weights: str | os.PathLike | None = None, device: str | None = None, on_bad_frame: BadFrame = "stop",
-           progress: bool = True) -> SubmitSummary:
+           progress: bool = True, refine: Any = "auto") -> SubmitSummary:
     """Write the flows of a benchmark's test split in the layout its server takes.
 
     Args:
@@ -86,6 +88,8 @@ def submit(dataset: str, root: str | os.PathLike, output_dir: str | os.PathLike,
         on_bad_frame: ``"stop"`` (an unreadable frame raises :class:`FileFormatError` naming it) or
             ``"skip"`` (its pair is left out and listed in the summary).
         progress: show a progress bar.
+        refine: the stage after the network, as :func:`neuflow.estimate_flow` (``"auto"``: what the
+            weights registry records for the weights).
 
     Returns:
         a :class:`SubmitSummary`.
@@ -94,14 +98,18 @@ def submit(dataset: str, root: str | os.PathLike, output_dir: str | os.PathLike,
         InputError: an unknown dataset or option.
         MissingFileError: ``root`` does not hold the dataset's test split.
         FileFormatError: an unreadable frame (``on_bad_frame="stop"``).
-        OutputError: the folder cannot be written.
+        OutputError: the folder cannot be written, or an output would overwrite one of the frames.
     """
     check_choice("dataset", dataset, SUBMIT_DATASETS)
     check_choice("on_bad_frame", on_bad_frame, BAD_FRAME_ACTIONS)
+    resolve_refine(refine)
     info = registry.dataset_info(dataset)
     parts = [registry.build(dataset, root, "test", p) for p in _SINTEL_PASSES] if dataset == "sintel" else \
         [registry.build(dataset, root, "test")]
     output_dir = Path(output_dir)
+    frames = [(d["img0"], d["img1"]) for part in parts for d in map(part.describe, range(len(part)))]
+    check_outputs_not_inputs((submission_path(dataset, output_dir, f0) for f0, _ in frames),
+                             (f for pair in frames for f in pair), hint="give -o a folder outside the dataset")
     check_writable_dir(output_dir)
     if model is None:
         from .checkpoint import load_model
@@ -123,7 +131,8 @@ def submit(dataset: str, root: str | os.PathLike, output_dir: str | os.PathLike,
                     summary.skipped.append(f"{frame0}: {exc}")
                     bar.update(1)
                     continue
-                flow = estimate_flow(img0, img1, model=model, precision="fp32", padding=info.protocol.padding)
+                flow = estimate_flow(img0, img1, model=model, precision="fp32", padding=info.protocol.padding,
+                                     refine=refine)
                 target = submission_path(dataset, output_dir, frame0)
                 target.parent.mkdir(parents=True, exist_ok=True)
                 write_flow(target, flow)  # atomic; .png: the KITTI 16-bit format, valid everywhere

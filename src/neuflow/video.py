@@ -14,21 +14,48 @@ Example:
 
 from __future__ import annotations
 
+import contextlib
 import os
+import tempfile
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import cv2
 import numpy as np
 
 from .errors import InputError, MissingDependencyError, OutputError
 
-__all__ = ["FALLBACK_NOTE", "VideoWriter", "open_video", "video_codec"]
+__all__ = ["FALLBACK_NOTE", "VideoWriter", "open_video", "opencv_path", "video_codec"]
 
 #: The one-line note of the OpenCV fallback.
 FALLBACK_NOTE = ("imageio-ffmpeg is not installed: writing the mp4 with OpenCV's mp4v (MPEG-4 Part 2) codec, which "
                  "browsers and QuickTime do not play; pip install 'neuflow[video]' for H.264")
+
+
+@contextlib.contextmanager
+def opencv_path(path: str | os.PathLike) -> Iterator[str]:
+    """``path`` as a name OpenCV's video reader and writer can take: itself when it is valid UTF-8, else
+    (OpenCV crashes on other names) a symbolic link to it with an ASCII name in a new private folder,
+    removed on exit. Open the capture or writer inside the ``with``."""
+    text = os.fspath(path)
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        pass
+    else:
+        yield text
+        return
+    suffix = Path(text).suffix if Path(text).suffix.isascii() else ""
+    folder = tempfile.mkdtemp(prefix="neuflow-video-")
+    link = os.path.join(folder, "video" + suffix)
+    try:
+        os.symlink(os.path.abspath(text), link)
+        yield link
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(link)
+        os.rmdir(folder)
 
 
 def _imageio_ffmpeg() -> Any:
@@ -67,7 +94,8 @@ class VideoWriter:
                                                ffmpeg_log_level="error", output_params=["-movflags", "+faststart"])
             self._writer.send(None)  # starts ffmpeg
         else:
-            self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (width, height))
+            with opencv_path(self.path) as name:  # the writer holds the file open from here on
+                self._writer = cv2.VideoWriter(name, cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (width, height))
             if not self._writer.isOpened():
                 raise OutputError(f"cannot write {self.name}: OpenCV has no mp4v encoder here")
 
@@ -109,7 +137,8 @@ class VideoWriter:
                 raise self._incomplete(exc) from exc
             return
         if check:  # neither OpenCV nor imageio-ffmpeg reports a write error (a full disk, EFBIG): count what is there
-            cap = cv2.VideoCapture(str(self.path))
+            with opencv_path(self.path) as name:
+                cap = cv2.VideoCapture(name)
             try:
                 stored = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
             finally:

@@ -200,13 +200,15 @@ def _tile(image: np.ndarray, label: str, height: int) -> np.ndarray:
 
 
 def demo_figure(img0: np.ndarray, img1: np.ndarray, flow: np.ndarray, *, gt_flow: np.ndarray | None = None,
-                title: str | None = None, height: int = 240) -> np.ndarray:
+                title: str | None = None, height: int = 240, refined_flow: np.ndarray | None = None,
+                refined_label: str = "refined") -> np.ndarray:
     """One labelled picture that shows whether a flow is right.
 
-    Top row: frame 0, frame 1, the colour-coded flow (with a legend in its corner). Bottom row:
-    ``|frame0 - frame1|`` (no motion compensation), ``|frame0 - warp(frame1, flow)|`` (dark where
-    the flow explains the motion), and the ground-truth flow drawn with the same radius if given,
-    else a large colour-wheel legend. Both error images use the same gain.
+    Top row: frame 0, frame 1, the colour-coded flow (with a legend in its corner), and the
+    refined flow beside it if given. Bottom row: ``|frame0 - frame1|`` (no motion compensation),
+    ``|frame0 - warp(frame1, flow)|`` (dark where the flow explains the motion; the same for the
+    refined flow), and the ground-truth flow drawn with the same radius if given, else a large
+    colour-wheel legend. All error images use the same gain, all flows the same colour radius.
 
     Args:
         img0, img1: ``uint8 [H, W, 3]`` RGB frames.
@@ -214,6 +216,8 @@ def demo_figure(img0: np.ndarray, img1: np.ndarray, flow: np.ndarray, *, gt_flow
         gt_flow: optional ``[H, W, 2]`` ground truth (non-finite where unknown).
         title: optional line written above the picture.
         height: height in pixels of each tile.
+        refined_flow: optional second ``[H, W, 2]`` flow, e.g. after :mod:`neuflow.variational`.
+        refined_label: what its tiles call it.
 
     Returns:
         ``uint8 [H', W', 3]`` RGB picture.
@@ -222,25 +226,33 @@ def demo_figure(img0: np.ndarray, img1: np.ndarray, flow: np.ndarray, *, gt_flow
     if img0.shape != img1.shape or img0.shape[:2] != flow.shape[:2]:
         raise InputError(f"frames {list(img0.shape)}, {list(img1.shape)} and flow {list(flow.shape)} "
                          "must have the same H, W")
-    finite = np.isfinite(flow).all(axis=2)
-    radius = max(float(np.hypot(flow[..., 0], flow[..., 1])[finite].max(initial=0.0)), 1e-6)
+    flows = [flow] if refined_flow is None else [flow, _check_flow(refined_flow, "refined_flow")]
+    if any(f.shape != flow.shape for f in flows):
+        raise InputError(f"flow {list(flow.shape)} and refined_flow {list(flows[-1].shape)} must have the same shape")
+    radius = max(max(float(np.hypot(f[..., 0], f[..., 1])[np.isfinite(f).all(axis=2)].max(initial=0.0))
+                     for f in flows), 1e-6)
     if gt_flow is not None:
         gt = _check_flow(gt_flow, "gt_flow")
         gt_ok = np.isfinite(gt).all(axis=2)
         radius = max(radius, float(np.hypot(gt[..., 0], gt[..., 1])[gt_ok].max(initial=0.0)))
-    color = flow_to_color(flow, max_radius=radius)
-    legend_size = max(16, min(color.shape[:2]) // 4)
-    color[:legend_size, -legend_size:] = color_wheel_legend(legend_size)
+    colors = [flow_to_color(f, max_radius=radius) for f in flows]
+    legend_size = max(16, min(colors[0].shape[:2]) // 4)
+    colors[0][:legend_size, -legend_size:] = color_wheel_legend(legend_size)
     err_raw, mean_raw = abs_error_image(img0, img1)
-    err_warp, mean_warp = abs_error_image(img0, warp_image(img1, flow))
+    warps = [abs_error_image(img0, warp_image(img1, f)) for f in flows]
     if gt_flow is not None:
         last = _tile(flow_to_color(gt, max_radius=radius), "ground-truth flow (same colours)", height)
     else:
         last = _tile(color_wheel_legend(min(img0.shape[:2]), max_radius=radius), "colour wheel legend", height)
+    name = "flow" if refined_flow is None else "network flow"
     top = [_tile(img0, "frame 0", height), _tile(img1, "frame 1", height),
-           _tile(color, f"flow 0->1 (max {radius:.1f} px)", height)]
+           _tile(colors[0], f"{name} 0->1 (max {radius:.1f} px)", height)]
     bottom = [_tile(err_raw, f"|frame0 - frame1|  mean {mean_raw:.1f}", height),
-              _tile(err_warp, f"|frame0 - warp(frame1)|  mean {mean_warp:.1f}", height), last]
+              _tile(warps[0][0], f"|frame0 - warp(frame1)|  mean {warps[0][1]:.1f}", height)]
+    if refined_flow is not None:
+        top.append(_tile(colors[1], f"{refined_label} flow 0->1", height))
+        bottom.append(_tile(warps[1][0], f"{refined_label}: warp error mean {warps[1][1]:.1f}", height))
+    bottom.append(last)
     width = max(sum(t.shape[1] for t in top), sum(t.shape[1] for t in bottom))
 
     def row(tiles: list[np.ndarray]) -> np.ndarray:

@@ -28,8 +28,8 @@ elsewhere("infer-not-image", "neuflow infer", "a text file named .png", "exit 2"
 elsewhere("infer-missing", "neuflow infer", "an input path that does not exist", "exit 2", "input image not found:",
           test=CLI + "test_missing_file_is_named")
 elsewhere("infer-bad-frame-stop", "neuflow infer", "a folder with one broken frame (default --on-bad-frame stop)",
-          "exit 2", "2.png: cannot decode as an image (6 bytes): corrupt, truncated or not an image format OpenCV "
-          "reads (pass --on-bad-frame skip to skip unreadable frames)",
+          "exit 2", "2.png: cannot decode as an image (6 bytes): corrupt, truncated or not an image format neuflow "
+          "reads (PNG, JPEG, BMP, PPM/PGM, TIFF, WebP) (pass --on-bad-frame skip to skip unreadable frames)",
           test=CLI + "test_bad_frame_in_a_folder_stops_or_is_skipped",
           note="the flows of the pairs before the broken frame were already written, complete")
 elsewhere("infer-bad-frame-skip", "neuflow infer", "a folder with one broken frame, --on-bad-frame skip", "skipped",

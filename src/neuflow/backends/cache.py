@@ -10,10 +10,12 @@ Keys:
   again), the resolved device, the precision and the backend;
 * a model passed in (a :class:`torch.nn.Module`): its identity and a version token (its training
   flag and, for every parameter and buffer, the in-place version counter and data pointer), with
-  device, precision and backend. Only converted copies are kept (a bf16 copy, an eval-mode copy of a
-  model in train mode, an OpenVINO compilation), never the caller's model, and an entry goes with
-  its model. Changes PyTorch does not count are not seen: writing through ``param.data`` or
-  swapping a submodule's non-tensor attributes; call :func:`clear_backend_cache` after those.
+  device, precision and backend. The entry keeps converted copies (a bf16 copy, an eval-mode copy of a
+  model in train mode, an OpenVINO compilation) and the state of the switch to OpenVINO
+  (:mod:`.switching`: call counts, compiled sizes), never the caller's model itself (a backend that
+  runs it as is holds it through a weak reference), and goes with its model. Changes PyTorch does
+  not count are not seen: writing through ``param.data`` or swapping a submodule's non-tensor
+  attributes; call :func:`clear_backend_cache` after those.
   The caller's model itself is never changed (the guarantee of :class:`TorchBackend`).
 
 Ready backends and flow functions are not cached (they are used as given). The cache holds at most
@@ -106,8 +108,9 @@ def cached_backend(build: Callable[..., FlowBackend], model: Any = None, *,
                    weights: str | os.PathLike | None = None, backend: str = "auto",
                    device: str | torch.device | None = None, precision: str = "auto", tag: str = "") -> FlowBackend:
     """``build(model, weights=, backend=, device=, precision=)`` (:func:`open_backend` or a wrapper of
-    it), cached as the module docstring says; ``tag`` names the kind of ``build`` (part of the key).
-    Anything that is not a loaded file or a module is built on every call."""
+    it; for a module it is also passed ``weak_model=True``), cached as the module docstring says;
+    ``tag`` names the kind of ``build`` (part of the key). Anything that is not a loaded file or a
+    module is built on every call."""
     if model is None:
         wkey = weights_key(weights)
         if wkey is None:
@@ -127,10 +130,8 @@ def cached_backend(build: Callable[..., FlowBackend], model: Any = None, *,
             ready = build(None, weights=weights, backend=backend, device=device, precision=precision)
             _put(key, token, ready)
             return ready
-        ready = build(model, weights=None, backend=backend, device=device, precision=precision)
-        if getattr(ready, "network", None) is model:
-            if not model.training:
-                return ready  # runs the caller's model itself: nothing to keep
+        ready = build(model, weights=None, backend=backend, device=device, precision=precision, weak_model=True)
+        if model.training and getattr(ready, "network", None) is model:
             # a model in train mode: keep an eval-mode copy (the model itself is never switched)
             ready = build(copy.deepcopy(model).eval(), weights=None, backend=backend, device=device,
                           precision=precision)

@@ -16,11 +16,13 @@ shapes, as three graphs:
 * ``decode``: the features of two frames -> the flow (``"full"``: ``[B, 2, H, W]``; ``"s8"``:
   the refined 1/8 flow ``[B, 2, H'/8, W'/8]``). ``encode`` and ``decode`` serve stream mode.
 
-Each new input size (and batch) is exported and compiled once, on first use (about 2-5 s on 2
-cores), then cached in the object. With ``cache_dir`` (or the environment variable
-``NEUFLOW_OPENVINO_CACHE``) the converted graphs and OpenVINO's compiled blobs are also kept on
-disk, keyed by the weights, the graph and the package versions, so that later processes skip the
-export (the first call of a size then takes about a second). A compiled graph keeps its
+Each new input size (and batch) is exported, converted and compiled once, on first use (7-10 s at
+384x512 on 2 busy Sapphire Rapids cores, of which 1.5-2 s compilation; 15.7 s on a 2-core AMD EPYC
+Zen 3), then cached in the object. With ``cache_dir`` (or the environment variable
+``NEUFLOW_OPENVINO_CACHE``) the converted graphs and the compiled models are also kept on disk,
+keyed by the weights, the graph and the package versions, checked against their recorded digests
+and bounded in size (:mod:`neuflow.backends.ovcache`), so that later processes skip the export and
+the compilation (the first call of a size then takes about a second). A compiled graph keeps its
 intermediate buffers allocated: at 540x960 a call needs about 240 MB against 127 MB for the
 PyTorch fp32 model (benchmarks/README.md).
 OpenVINO is optional: ``pip install 'neuflow[openvino]'``.
@@ -32,7 +34,6 @@ import hashlib
 import io
 import json
 import os
-import tempfile
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -45,11 +46,12 @@ from torch import Tensor
 
 from .._checks import check_image_pair
 from .._version import __version__
-from ..errors import InputError, MissingDependencyError, OutputError
+from ..errors import InputError, MissingDependencyError
 from ..models import FrameFeatures, NeuFlow, Padding
 from ..options import FLOW_OUTPUTS, PADDINGS, PadMode, check_choice
-from ..precision import cpu_has_native_bf16
+from ..precision import cpu_has_native_bf16, warn_if_emulated_bf16
 from .base import FlowBackend
+from .ovcache import DEFAULT_MAX_BYTES, GraphCache
 from .tracing import cpu_copy, onnx_export
 
 #: The precisions this backend takes (OpenVINO's inference precision hint; no fp16 on the CPU;
@@ -70,8 +72,10 @@ def _import_openvino() -> Any:
 
 
 def resolve_openvino_precision(precision: str) -> str:
-    """``"auto"`` -> ``"bf16"`` on CPUs with native bfloat16 (AMX, AVX512-BF16), else ``"fp32"``."""
+    """``"auto"`` -> ``"bf16"`` on CPUs with native bfloat16 (AMX, AVX512-BF16), else ``"fp32"``; warns
+    (once) for ``"bf16"`` on a CPU that emulates it."""
     check_choice("precision", precision, OPENVINO_PRECISIONS, subject="the OpenVINO backend's ")
+    warn_if_emulated_bf16(precision)
     if precision == "auto":
         return "bf16" if cpu_has_native_bf16() else "fp32"
     return precision
@@ -80,17 +84,6 @@ def resolve_openvino_precision(precision: str) -> str:
 def _check_options(output: str, padding: str) -> None:
     check_choice("output", output, FLOW_OUTPUTS, subject="the OpenVINO backend's ")
     check_choice("padding", padding, PADDINGS)
-
-
-def _cache_folder(path: Path) -> Path:
-    """``path``, created if needed; a clear error if it cannot be a folder."""
-    if path.exists() and not path.is_dir():
-        raise InputError(f"the OpenVINO cache folder {path} exists and is not a folder")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"cannot create the OpenVINO cache folder {path}: {exc.strerror or exc}") from exc
-    return path
 
 
 def _identity(net: NeuFlow, openvino_version: str) -> str:
@@ -151,10 +144,13 @@ class OpenVinoFlowModel(FlowBackend):
             NNCF on its first use, calibrated on synthetic pairs: :mod:`neuflow.backends.int8`;
             the rest of the graph in bf16 where the CPU has it, else fp32).
         threads: CPU threads for inference (default: ``torch.get_num_threads()``).
-        cache_dir: a folder where converted graphs and compiled blobs are kept between processes
+        cache_dir: a folder where converted graphs and compiled models are kept between processes
             (default: ``$NEUFLOW_OPENVINO_CACHE`` if set, else no disk cache). Entries are keyed by
-            a hash of the weights, the graph and shapes, and the neuflow/torch/OpenVINO versions;
-            an unreadable entry is rebuilt.
+            a hash of the weights, the graph and shapes, and the neuflow/torch/OpenVINO versions,
+            and checked against the SHA-256 digests recorded when they were written; a changed or
+            unreadable entry is rebuilt, a folder that is another user's or writable by everyone is
+            not used, and a failed write only warns (:mod:`neuflow.backends.ovcache`).
+        cache_max_bytes: the most the disk cache keeps; the entries used least recently go first.
 
     Shape:
         ``model(img0, img1, output="full"|"s8")``: float ``[B, 3, H, W]`` RGB 0..255 ->
@@ -174,7 +170,7 @@ class OpenVinoFlowModel(FlowBackend):
     device = torch.device("cpu")
 
     def __init__(self, model: NeuFlow, *, precision: str = "auto", threads: int | None = None,
-                 cache_dir: str | os.PathLike | None = None) -> None:
+                 cache_dir: str | os.PathLike | None = None, cache_max_bytes: int = DEFAULT_MAX_BYTES) -> None:
         ov = _import_openvino()
         if not isinstance(model, NeuFlow):
             raise InputError(f"model must be a neuflow.NeuFlow, got {type(model).__name__}")
@@ -193,9 +189,10 @@ class OpenVinoFlowModel(FlowBackend):
         self._compiled: dict[tuple, Any] = {}
         if cache_dir is None and os.environ.get(CACHE_ENV):
             cache_dir = os.environ[CACHE_ENV]
-        self.cache_dir = None if cache_dir is None else _cache_folder(Path(cache_dir).expanduser())
-        if self.cache_dir is not None:
-            self._core.set_property({"CACHE_DIR": str(self.cache_dir / "compiled")})
+        cache = None if cache_dir is None else GraphCache(Path(cache_dir).expanduser(), max_bytes=cache_max_bytes)
+        self._cache = cache if cache is not None and cache.usable else None
+        self.cache_dir = None if self._cache is None else self._cache.folder
+        if self._cache is not None:
             self._identity = _identity(self.net, ov.__version__)
 
     @property
@@ -209,24 +206,30 @@ class OpenVinoFlowModel(FlowBackend):
         with zero inputs of ``shapes`` and compiled (nothing is built on later calls)."""
         compiled = self._compiled.get(key)
         if compiled is None:
-            entry = None
             int8 = self.precision == "int8"
-            if self.cache_dir is not None:
+            hint = _HINTS[self.precision] if not int8 else ("bf16" if cpu_has_native_bf16() else "f32")
+            config = {"INFERENCE_PRECISION_HINT": hint, "INFERENCE_NUM_THREADS": self.threads,
+                      "PERFORMANCE_HINT": "LATENCY"}
+            name = None
+            if self._cache is not None:  # the graph's entry, and its compiled model's for these settings
                 text = json.dumps([self._identity, list(key), [list(x) for x in shapes]] + ["int8"] * int8,
                                   default=str)
                 prefix = f"{key[0]}-int8" if int8 else key[0]
-                entry = self.cache_dir / f"{prefix}-{hashlib.sha256(text.encode()).hexdigest()[:24]}.xml"
-            ov_model = self._read_cached(entry)
-            if ov_model is None:
-                ov_model = self._convert(make_module(), shapes, names)
-                if int8:
-                    ov_model = self._quantize(ov_model, key[0], shapes, names)
-                if entry is not None:
-                    self._write_cached(ov_model, entry)
-            hint = _HINTS[self.precision] if not int8 else ("bf16" if cpu_has_native_bf16() else "f32")
-            compiled = self._core.compile_model(ov_model, "CPU", {
-                "INFERENCE_PRECISION_HINT": hint, "INFERENCE_NUM_THREADS": self.threads,
-                "PERFORMANCE_HINT": "LATENCY"})
+                name = f"{prefix}-{hashlib.sha256(text.encode()).hexdigest()[:24]}"
+                compiled = self._read_compiled(f"{name}-{hint}-t{self.threads}", config)
+            if compiled is None:
+                ov_model = self._read_graph(name)
+                if ov_model is None:
+                    ov_model = self._convert(make_module(), shapes, names)
+                    if int8:
+                        ov_model = self._quantize(ov_model, key[0], shapes, names)
+                    if name is not None:
+                        self._cache.store(name, lambda stem: self._ov.save_model(ov_model, str(stem) + ".xml",
+                                                                                 compress_to_fp16=False))
+                compiled = self._core.compile_model(ov_model, "CPU", config)
+                if name is not None:
+                    self._cache.store(f"{name}-{hint}-t{self.threads}", lambda stem: Path(str(stem) + ".blob")
+                                      .write_bytes(compiled.export_model().getvalue()))
             self._compiled[key] = compiled
         return compiled
 
@@ -253,26 +256,25 @@ class OpenVinoFlowModel(FlowBackend):
         buffer.seek(0)
         return self._ov.convert_model(buffer)
 
-    def _read_cached(self, entry: Path | None) -> Any:
-        """The cached OpenVINO model at ``entry`` (``.xml`` + ``.bin``), or None if absent or unreadable."""
-        if entry is None or not entry.is_file() or not entry.with_suffix(".bin").is_file():
+    def _read_graph(self, name: str | None) -> Any:
+        """The converted graph cached as ``name`` (``.xml`` + ``.bin``, checked), or None."""
+        files = None if name is None else self._cache.load(name, (".xml", ".bin"))
+        if files is None:
             return None
-        try:
-            return self._core.read_model(str(entry))
-        except RuntimeError:  # truncated or corrupt: rebuilt and overwritten
+        try:  # the checked bytes themselves, never the files again
+            return self._core.read_model(files[".xml"], self._ov.Tensor(np.frombuffer(files[".bin"], np.uint8)))
+        except RuntimeError:  # not a graph of this OpenVINO: rebuilt and overwritten
             return None
 
-    def _write_cached(self, ov_model: Any, entry: Path) -> None:
-        """Save ``ov_model`` at ``entry``: written in a temporary folder, then renamed into place
-        (the ``.bin`` first, so that an ``.xml`` always has its weights)."""
+    def _read_compiled(self, name: str, config: dict[str, Any]) -> Any:
+        """The compiled model cached as ``name`` (``.blob``, checked), or None."""
+        files = self._cache.load(name, (".blob",))
+        if files is None:
+            return None
         try:
-            with tempfile.TemporaryDirectory(prefix=".tmp-", dir=entry.parent) as tmp:
-                self._ov.save_model(ov_model, str(Path(tmp) / entry.name), compress_to_fp16=False)
-                os.replace(Path(tmp) / entry.with_suffix(".bin").name, entry.with_suffix(".bin"))
-                os.replace(Path(tmp) / entry.name, entry)
-        except OSError as exc:
-            raise OutputError(f"cannot write to the OpenVINO cache folder {entry.parent}: "
-                              f"{exc.strerror or exc}") from exc
+            return self._core.import_model(files[".blob"], "CPU", config)
+        except RuntimeError:
+            return None
 
     @staticmethod
     def _run(compiled: Any, inputs: list[Tensor]) -> list[Tensor]:

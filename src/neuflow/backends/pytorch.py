@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import weakref
 from typing import Iterator, Literal
 
 import torch
@@ -12,7 +13,8 @@ from torch import Tensor
 from ..errors import InputError
 from ..models import FrameFeatures, NeuFlow
 from ..options import COMPUTE_PRECISIONS, DTYPES, FLOW_OUTPUTS, PadMode, Precision, check_choice
-from ..precision import autocast, prepare_for_inference, resolve_device, resolve_precision
+from ..precision import (autocast, prepare_for_inference, resolve_device, resolve_precision,
+                         warn_if_emulated_bf16)
 from .base import FlowBackend
 
 #: ``"weights"``: run a copy whose weights are in the precision (channels-last; the fast path).
@@ -33,6 +35,9 @@ class TorchBackend(FlowBackend):
         precision: ``"auto"`` (resolved for the device, see :mod:`neuflow.precision`), ``"fp32"``,
             ``"bf16"`` or ``"fp16"`` (CUDA).
         cast: how the precision is applied, see :data:`CastMode`.
+        weak_model: hold ``model`` through a weak reference where it is run as is (a converted copy
+            is always held): for a cache that must not keep a caller's model alive
+            (:mod:`neuflow.backends.cache`). Calls after the model is gone raise ``RuntimeError``.
 
     Every call runs in inference mode and eval mode. A model found in train mode is run as an
     eval-mode copy made for that call: the caller's model (its mode, its BatchNorm running
@@ -48,7 +53,7 @@ class TorchBackend(FlowBackend):
     outputs = FLOW_OUTPUTS
 
     def __init__(self, model: NeuFlow, *, device: str | torch.device | None = None, precision: Precision = "auto",
-                 cast: CastMode = "weights") -> None:
+                 cast: CastMode = "weights", weak_model: bool = False) -> None:
         if not isinstance(model, torch.nn.Module):
             raise InputError(f"model must be a neuflow.NeuFlow (a torch.nn.Module), got {type(model).__name__}")
         check_choice("cast", cast, ("weights", "autocast"))
@@ -57,6 +62,7 @@ class TorchBackend(FlowBackend):
         if cast == "autocast":
             self.precision = "fp32" if precision == "auto" else precision
             check_choice("precision", self.precision, COMPUTE_PRECISIONS)
+            warn_if_emulated_bf16(self.precision, self.device)
             if param.device != self.device:
                 raise InputError(f"the model is on {param.device}; with cast='autocast' it runs where it is, "
                                  f"not on {self.device}")
@@ -64,8 +70,19 @@ class TorchBackend(FlowBackend):
             self.precision = resolve_precision(precision, self.device)
             if not (param.dtype == DTYPES[self.precision] and param.device == self.device):
                 model = prepare_for_inference(model, precision=self.precision, device=self.device)  # a copy
+                weak_model = False  # the copy is this backend's own
         self.cast = cast
-        self.network: NeuFlow = model
+        self._network: NeuFlow | weakref.ref = weakref.ref(model) if weak_model else model
+
+    @property
+    def network(self) -> NeuFlow:
+        """The network this backend runs (the model itself, or its converted copy)."""
+        if not isinstance(self._network, weakref.ref):
+            return self._network
+        net = self._network()
+        if net is None:
+            raise RuntimeError("the model of this TorchBackend has been deleted (it was held weakly)")
+        return net
 
     @contextlib.contextmanager
     def _running(self) -> Iterator[NeuFlow]:

@@ -15,7 +15,8 @@ from .base import FlowBackend, FunctionBackend
 from .pytorch import TorchBackend
 
 #: ``backend="auto"`` in ``neuflow infer`` compiles with OpenVINO from this many frames on (or for a
-#: camera): the 2-4 s of compilation are paid back after about 50 frames at 384x512 (40 ms saved per frame).
+#: camera): at 384x512 OpenVINO saves about 40 ms per frame (Sapphire Rapids, bf16), so 50 frames repay
+#: about 2 s: a size read from the disk cache (about 1 s); a cold export and compilation (7-10 s) needs more.
 AUTO_OPENVINO_MIN_FRAMES = 50
 
 
@@ -56,7 +57,7 @@ def as_backend(model: Any, *, device: str | torch.device | None = None) -> FlowB
 
 def open_backend(model: Any = None, *, weights: str | os.PathLike | None = None, onnx: str | os.PathLike | None = None,
                  backend: str = "auto", device: str | torch.device | None = None, precision: Precision = "auto",
-                 prefer_openvino: bool = True, lazy_openvino: bool = False) -> FlowBackend:
+                 prefer_openvino: bool = True, lazy_openvino: bool = False, weak_model: bool = False) -> FlowBackend:
     """The backend a call path runs, with its backend, device and precision resolved once.
 
     Args:
@@ -72,6 +73,8 @@ def open_backend(model: Any = None, *, weights: str | os.PathLike | None = None,
         lazy_openvino: where ``"auto"`` picks OpenVINO (not for int8), return a
             :class:`~neuflow.backends.switching.SwitchingBackend`: PyTorch until a size has been called
             often enough to pay for its compilation (:func:`neuflow.estimate_flow`'s default).
+        weak_model: hold a given ``model`` that PyTorch runs as is through a weak reference (see
+            :class:`TorchBackend`): for the API's cache (:mod:`.cache`), which must not keep it alive.
     """
     check_choice("backend", backend, BACKENDS)
     if model is not None and (weights is not None or onnx is not None):
@@ -110,14 +113,17 @@ def open_backend(model: Any = None, *, weights: str | os.PathLike | None = None,
         from .openvino import OpenVinoFlowModel
 
         if lazy_openvino and backend == "auto" and precision != "int8":
-            return _switching(model, dev, precision, loaded=given_model is None)
+            return _switching(model, dev, precision, loaded=given_model is None,
+                              weak_model=weak_model and given_model is not None)
         return OpenVinoFlowModel(model, precision=precision)
-    return TorchBackend(model, device=dev, precision=precision)
+    return TorchBackend(model, device=dev, precision=precision, weak_model=weak_model and given_model is not None)
 
 
-def _switching(model: torch.nn.Module, device: torch.device, precision: Precision, *, loaded: bool) -> FlowBackend:
+def _switching(model: torch.nn.Module, device: torch.device, precision: Precision, *, loaded: bool,
+               weak_model: bool) -> FlowBackend:
     """PyTorch now, OpenVINO for sizes called often (:mod:`.switching`). A model loaded here is kept
-    for the later compilation; a caller's model only through a weak reference (it may be gone by then)."""
+    for the later compilation; a caller's model only through a weak reference (it may be gone by then),
+    and with ``weak_model`` PyTorch's hold on it is weak too."""
     import weakref
 
     from .openvino import OpenVinoFlowModel
@@ -128,4 +134,4 @@ def _switching(model: torch.nn.Module, device: torch.device, precision: Precisio
     def make() -> FlowBackend | None:
         source = ref()
         return None if source is None else OpenVinoFlowModel(source, precision=precision)
-    return SwitchingBackend(TorchBackend(model, device=device, precision=precision), make)
+    return SwitchingBackend(TorchBackend(model, device=device, precision=precision, weak_model=weak_model), make)

@@ -1,7 +1,8 @@
 """The default single-pair backend on a CPU with OpenVINO: PyTorch first, OpenVINO once it pays.
 
-Compiling the network with OpenVINO for a size takes seconds (about 7 s at 384x512 on 2 busy
-cores; about 1 s when the disk cache of :mod:`neuflow.backends.openvino` already holds it), while
+Compiling the network with OpenVINO for a size takes seconds (7-10 s at 384x512 on 2 busy
+Sapphire Rapids cores with the ONNX export; about 1 s when the disk cache of
+:mod:`neuflow.backends.openvino` already holds it), while
 each call then saves 16-30 ms against the prepared bf16 PyTorch model. So a one-off
 :func:`neuflow.estimate_flow` call runs PyTorch, and a size called :data:`SWITCH_AFTER` times
 in one process (a loop) is compiled on that call and runs on OpenVINO from then on.
@@ -49,11 +50,15 @@ class SwitchingBackend(FlowBackend):
         self.device: torch.device = torch_backend.device
         self.precision = torch_backend.precision
         self.outputs = torch_backend.outputs
-        self.network = torch_backend.network
         self.openvino: FlowBackend | None = None
         self._calls: dict[tuple, int] = {}
         self._compiled: set[tuple] = set()
         self._lock = threading.Lock()
+
+    @property
+    def network(self) -> torch.nn.Module:
+        """The PyTorch network (that of ``torch_backend``)."""
+        return self.torch.network
 
     def _openvino(self) -> FlowBackend | None:
         if self.openvino is None and self._make is not None:

@@ -4,7 +4,9 @@ copy they trace."""
 
 from __future__ import annotations
 
+import contextlib
 import io
+import logging
 import os
 import warnings
 
@@ -52,7 +54,12 @@ def onnx_export_dynamo(module: nn.Module, example: tuple[Tensor, ...], path: str
     Raises:
         Exception: whatever ``torch.export`` or the translation raises (the caller decides).
     """
-    with warnings.catch_warnings():
+    # torch's log lines "torchvision is not installed. Skipping torchvision::nms" (four ops this model has not)
+    registry_log = logging.getLogger("torch.onnx._internal.exporter._registration")
+    level = registry_log.level
+    registry_log.setLevel(logging.ERROR)
+    with warnings.catch_warnings(), contextlib.ExitStack() as restore:
+        restore.callback(registry_log.setLevel, level)
         # torch-internal notices of the exporter itself, not about this model
         warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)")
         warnings.filterwarnings("ignore", message=r"# The axis name: .* will not be used")
@@ -66,4 +73,5 @@ def cpu_copy(model: NeuFlow) -> NeuFlow:
     """A float32 CPU copy of ``model`` in eval mode."""
     copy = NeuFlow(**model.config)
     copy.load_state_dict({k: v.detach().float().cpu() for k, v in model.state_dict().items()})
+    copy.weights_name = getattr(model, "weights_name", None)  # the registry entry (checkpoint.load_model)
     return copy.eval()

@@ -12,7 +12,7 @@ import torch
 
 from .._fileio import atomic_path
 from ..errors import InputError
-from ..options import BENCH_BACKENDS, BENCH_PRECISIONS, FLOW_OUTPUTS
+from ..options import BENCH_BACKENDS, BENCH_PRECISIONS, FLOW_OUTPUTS, REFINES
 
 #: The paper's timing sizes as (height, width): 960x540, 1024x436, 512x384 (W x H in the paper).
 PAPER_SIZES = ((540, 960), (436, 1024), (384, 512))
@@ -31,7 +31,11 @@ PRECISIONS = BENCH_PRECISIONS
 
 @dataclass(frozen=True)
 class BenchConfig:
-    """What to measure. Sizes are (height, width); ``threads`` None keeps torch's setting."""
+    """What to measure. Sizes are (height, width); ``threads`` None keeps torch's setting.
+
+    ``refines``: the stages after the network to time, a row each (:data:`neuflow.options.REFINES`;
+    ``"auto"`` is what the weights registry records for each model's weights, and a setting that
+    comes out as one already listed is measured once). A refinement runs on the full output only."""
 
     sizes: tuple[tuple[int, int], ...] = PAPER_SIZES
     modes: tuple[str, ...] = ("pair",)
@@ -48,12 +52,13 @@ class BenchConfig:
     flops: bool = True
     budget_gb: float | None = 8.0
     yardstick: bool = True
+    refines: tuple[str, ...] = ("none", "auto")
 
     def check(self) -> None:
         """Raise :class:`InputError` on unknown names or impossible numbers."""
         for name, values, allowed in (("mode", self.modes, MODES), ("output", self.outputs, OUTPUTS),
                                       ("precision", self.precisions, PRECISIONS), ("peer", self.peers, PEERS),
-                                      ("backend", self.backends, BACKENDS)):
+                                      ("backend", self.backends, BACKENDS), ("refine", self.refines, REFINES)):
             bad = [v for v in values if v not in allowed]
             if bad:
                 raise InputError(f"unknown {name} {bad[0]!r}; expected one of {', '.join(allowed)}")
@@ -86,6 +91,8 @@ class BenchRecord:
     precision: str
     device: str
     batch: int
+    #: the stage after the network: "none" or "variational" (:mod:`neuflow.variational`)
+    refine: str = "none"
     median_s: float | None = None
     min_s: float | None = None
     max_s: float | None = None
@@ -120,24 +127,32 @@ class BenchReport:
         """The records as a markdown table, then the yardstick line."""
         def f(v: float | None, fmt: str) -> str:
             return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
-        head = ["method", "backend", "H×W", "mode", "output", "precision", "batch", "median ms", "min ms", "max ms",
-                "FPS", "time / NeuFlow", "GFLOP", "GFLOP/s", "% of matmul", "peak MB", "batch in budget", "EPE",
+        head = ["method", "backend", "H×W", "mode", "output", "precision", "refine", "batch", "median ms", "min ms",
+                "max ms", "FPS", "time / NeuFlow", "GFLOP", "GFLOP/s", "% of matmul", "peak MB", "batch in budget", "EPE",
                 "EPE vs fp32", "note"]
         lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
         for r in self.records:
             ms = [None if v is None else 1000 * v for v in (r.median_s, r.min_s, r.max_s)]
             pct = None if r.fraction_of_matmul is None else 100 * r.fraction_of_matmul
             change = None if r.epe_change_vs_fp32 is None else 100 * r.epe_change_vs_fp32
-            cells = [r.method, r.backend, f"{r.height}×{r.width}", r.mode, r.output, r.precision, str(r.batch),
-                     f(ms[0], ".1f"), f(ms[1], ".1f"), f(ms[2], ".1f"), f(r.fps, ".2f"),
+            cells = [r.method, r.backend, f"{r.height}×{r.width}", r.mode, r.output, r.precision, r.refine,
+                     str(r.batch), f(ms[0], ".1f"), f(ms[1], ".1f"), f(ms[2], ".1f"), f(r.fps, ".2f"),
                      f(r.time_ratio_to_neuflow, ".3f"), f(r.gflops, ".2f"), f(r.effective_gflops_per_s, ".1f"),
                      f(pct, ".0f"), f(r.peak_mem_mb, ".0f"), f(r.max_batch_in_budget, "d"), f(r.epe, ".3f"),
                      "–" if change is None else f"{change:+.2f} %", r.note]
             lines.append("| " + " | ".join(cells) + " |")
-        ys = ", ".join(f"{k} {v:.0f} GFLOP/s" for k, v in self.yardstick_gflops_per_s.items())
+        sides = self.environment.get("yardstick_matmul_sides", {})
+        side = matmul_size(torch.device(self.environment.get("device", "cpu")))
+        ys = ", ".join(f"{k} {v:.0f} GFLOP/s" + (f" ({sides[k]}², emulated)" if sides.get(k, side) != side else "")
+                       for k, v in self.yardstick_gflops_per_s.items())
         if ys:
-            lines.append(f"\nMachine yardstick ({matmul_size(torch.device(self.environment.get('device', 'cpu')))}² "
-                         f"matmul, timed interleaved with the methods; median over sizes): {ys}.")
+            lines.append(f"\nMachine yardstick ({side}² matmul, timed interleaved with the methods; median over "
+                         f"sizes): {ys}.")
+        env = self.environment
+        if env.get("cpu"):
+            gpu = f"; GPU: {env['gpu']}" if env.get("gpu") else ""
+            lines.append(f"CPU: {env['cpu']} (flags: {env.get('cpu_flags', 'not recorded')}), {env.get('cores')} "
+                         f"cores, {env.get('threads')} thread{'' if env.get('threads') == 1 else 's'}{gpu}.")
         load = self.environment.get("load_average_1min_start_end")
         if load and None not in load:
             lines.append(f"Load average (1 min) at start / end: {load[0]:.2f} / {load[1]:.2f} "
@@ -147,7 +162,8 @@ class BenchReport:
 
 @dataclass(frozen=True)
 class Job:
-    """One measurement: a method (NeuFlow variant or peer) x backend x size x batch x mode x output x precision."""
+    """One measurement: a method (NeuFlow variant or peer) x backend x size x batch x mode x output x precision
+    x refine (``"none"`` or ``"variational"``)."""
 
     method: str
     backend: str
@@ -157,14 +173,21 @@ class Job:
     mode: str = "pair"
     output: str = "full"
     precision: str = "fp32"
+    refine: str = "none"
 
     def with_batch(self, batch: int) -> "Job":
         return dataclasses.replace(self, batch=batch)
 
 
-def matmul_size(device: torch.device) -> int:
-    """Side of the yardstick's square matrix multiply on ``device``."""
-    return 8192 if device.type == "cuda" else 2048
+def matmul_size(device: torch.device, precision: str = "fp32") -> int:
+    """Side of the yardstick's square matrix multiply on ``device`` in ``precision``: 8192 on CUDA,
+    2048 on the CPU, 512 for bf16 on a CPU that emulates it (0.2-1 GFLOP/s: a 2048² multiply took
+    110 s on an AMD EPYC Zen 3)."""
+    from ..precision import cpu_has_native_bf16
+
+    if device.type == "cuda":
+        return 8192
+    return 512 if precision == "bf16" and not cpu_has_native_bf16() else 2048
 
 
 def write_json(report: BenchReport, path: str | os.PathLike) -> None:

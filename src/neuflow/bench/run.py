@@ -16,6 +16,8 @@ from ..errors import InputError, MissingDependencyError, NeuFlowError
 from ..evaluate import evaluate
 from ..models import NeuFlow
 from ..options import COMPUTE_PRECISIONS
+from ..precision import cpu_features, cpu_has_native_bf16, warn_if_emulated_bf16
+from ..variational import resolve_refine
 from .memory import MemoryMeter, max_batch_in_budget
 from .records import BenchConfig, BenchRecord, BenchReport, Job, matmul_size
 from .steps import Cache, bench_frames, count_gflops, make_step, matmul_step, neuflow_step, opencv_flow, time_step
@@ -40,9 +42,11 @@ def _measure_size(jobs: list[Job], models: Mapping[str, NeuFlow], config: BenchC
     for job in jobs:
         is_peer = job.method not in models
         rec = BenchRecord(job.method, job.backend, job.height, job.width, job.mode, job.output, job.precision,
-                          "cpu" if is_peer and not job.method.startswith("raft") else device.type, job.batch)
+                          "cpu" if is_peer and not job.method.startswith("raft") else device.type, job.batch,
+                          refine=job.refine)
         records.append(rec)
-        say(f"warm-up {job.method} {job.backend} {job.height}x{job.width} {job.mode} {job.output} {job.precision}")
+        say(f"warm-up {job.method} {job.backend} {job.height}x{job.width} {job.mode} {job.output} {job.precision}"
+            + (f" + {job.refine}" if job.refine != "none" else ""))
         try:
             step, backend = make_step(models, job, device, cache)
             time_step(step, warmup=config.warmup, repeats=0, device=device)
@@ -50,8 +54,7 @@ def _measure_size(jobs: list[Job], models: Mapping[str, NeuFlow], config: BenchC
             rec.note = _failure(exc)
             continue
         live.append((rec, step, backend))
-    n = matmul_size(device)
-    matmuls = [matmul_step(p, device, n) for p in yardstick_precisions]
+    matmuls = [matmul_step(p, device, matmul_size(device, p)) for p in yardstick_precisions]
     for mm in matmuls:
         time_step(mm, warmup=2, repeats=0, device=device)
     say(f"timing {len(live)} methods and {len(matmuls)} matmuls x {config.repeats} interleaved repeats")
@@ -60,12 +63,13 @@ def _measure_size(jobs: list[Job], models: Mapping[str, NeuFlow], config: BenchC
     for _ in range(config.repeats):
         for i, step in enumerate(steps):
             times[i] += time_step(step, warmup=0, repeats=1, device=device)
-    yardstick = {p: 2 * n ** 3 / statistics.median(t) / 1e9
+    yardstick = {p: 2 * matmul_size(device, p) ** 3 / statistics.median(t) / 1e9
                  for p, t in zip(yardstick_precisions, times[len(live):])}
     for (rec, step, backend), t in zip(live, times):
         rec.median_s, rec.min_s, rec.max_s = statistics.median(t), min(t), max(t)
         rec.fps = rec.batch / rec.median_s
-        job = Job(rec.method, rec.backend, rec.height, rec.width, rec.batch, rec.mode, rec.output, rec.precision)
+        job = Job(rec.method, rec.backend, rec.height, rec.width, rec.batch, rec.mode, rec.output, rec.precision,
+                  rec.refine)
         net = None if backend is None else backend.network
         if net is not None:
             rec.params = sum(p.numel() for p in net.parameters())
@@ -91,6 +95,21 @@ def _measure_size(jobs: list[Job], models: Mapping[str, NeuFlow], config: BenchC
     return records, yardstick
 
 
+def yardstick_precisions(asked: Sequence[str], device: torch.device) -> list[str]:
+    """The precisions of the matmul yardstick: fp32, bf16 where ``device`` computes it natively, and
+    the compute precisions ``asked`` for (no int8 yardstick). An emulated precision is timed only when
+    asked for, and then with a warning (:func:`neuflow.precision.warn_if_emulated_bf16`)."""
+    native = ("bf16",) if device.type == "cuda" or cpu_has_native_bf16() else ()
+    for p in asked:
+        warn_if_emulated_bf16(p, device)
+    return [p for p in dict.fromkeys(("fp32", *native, *asked)) if p in COMPUTE_PRECISIONS]
+
+
+def _refines(model: NeuFlow, asked: Sequence[str]) -> list[str]:
+    """The refinements to time for ``model``: ``asked`` with ``"auto"`` resolved for its weights, once each."""
+    return list(dict.fromkeys("none" if resolve_refine(r, model) is None else "variational" for r in asked))
+
+
 def _load_average() -> float | None:
     """The 1-minute load average (other work competing for the CPU), or None where unknown."""
     try:
@@ -104,7 +123,8 @@ def _environment(config: BenchConfig, device: torch.device, random_weights: bool
     with contextlib.suppress(OSError), open("/proc/cpuinfo") as fh:
         cpu = next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), cpu)
     env = {"torch": torch.__version__, "opencv": cv2.__version__, "python": platform.python_version(),
-           "cpu": cpu, "cores": os.cpu_count(), "threads": config.threads or torch.get_num_threads(),
+           "cpu": cpu, "cpu_flags": cpu_features(), "cpu_native_bf16": cpu_has_native_bf16(),
+           "cores": os.cpu_count(), "threads": config.threads or torch.get_num_threads(),
            "device": str(device), "random_weights": random_weights, "warmup": config.warmup,
            "repeats": config.repeats, "timing": "interleaved", "memory_budget_gb": config.budget_gb}
     if device.type == "cuda":
@@ -151,13 +171,14 @@ def run_benchmark(models: Mapping[str, NeuFlow], config: BenchConfig, *, accurac
     meter = MemoryMeter(models, device, config.threads, cache) if config.memory else None
     records: list[BenchRecord] = []
     try:
-        precisions = [p for p in dict.fromkeys(("fp32", "bf16", *config.precisions)) if p in COMPUTE_PRECISIONS
-                      ] if config.yardstick else []  # no int8 matmul yardstick
+        precisions = yardstick_precisions(config.precisions, device) if config.yardstick else []
+        refines = {name: _refines(model, config.refines) for name, model in models.items()}
         yardsticks: dict[str, list[float]] = {p: [] for p in precisions}
         for h, w in config.sizes:
-            jobs = [Job(name, backend, h, w, config.batch, mode, output, precision)
+            jobs = [Job(name, backend, h, w, config.batch, mode, output, precision, refine)
                     for name in models for backend in config.backends for mode in config.modes
                     for output in config.outputs for precision in config.precisions
+                    for refine in refines[name] if refine == "none" or output == "full"
                     if precision != "int8" or backend == "openvino"]  # int8: OpenVINO only
             jobs += [Job(peer, "-", h, w, 1) for peer in config.peers]
             size_records, size_yardstick = _measure_size(jobs, models, config, device, meter, precisions, cache,
@@ -165,7 +186,7 @@ def run_benchmark(models: Mapping[str, NeuFlow], config: BenchConfig, *, accurac
             for p, v in size_yardstick.items():
                 yardsticks[p].append(v)
             reference = next((r.median_s for r in size_records if r.method in models and r.mode == "pair"
-                              and r.output == "full"), None)
+                              and r.output == "full" and r.refine == "none"), None)
             for rec in size_records:
                 if rec.median_s is not None and reference:
                     rec.time_ratio_to_neuflow = rec.median_s / reference
@@ -181,21 +202,22 @@ def run_benchmark(models: Mapping[str, NeuFlow], config: BenchConfig, *, accurac
     env["accuracy_dataset"] = accuracy_name if accuracy is not None else None
     env["load_average_1min_start_end"] = [load_start, _load_average()]
     yardstick = {p: statistics.median(v) for p, v in yardsticks.items() if v}
+    env["yardstick_matmul_sides"] = {p: matmul_size(device, p) for p in yardstick}
     return BenchReport(records=records, yardstick_gflops_per_s=yardstick, environment=env)
 
 
 def _fill_epe(records: list[BenchRecord], models: Mapping[str, NeuFlow], dataset: Sequence, device: torch.device,
               cache: Cache, say: Callable[[str], None]) -> None:
-    """Full-resolution EPE on ``dataset`` of every measured method, backend and precision."""
-    epe: dict[tuple[str, str, str], float] = {}
+    """Full-resolution EPE on ``dataset`` of every measured method, backend, precision and refinement."""
+    epe: dict[tuple[str, str, str, str], float] = {}
     for rec in records:
-        key = (rec.method, rec.backend, rec.precision)
+        key = (rec.method, rec.backend, rec.precision, rec.refine)
         if rec.median_s is None or rec.output != "full" or rec.method.startswith("raft"):
             continue
         if key not in epe:
             say(f"accuracy {' '.join(key)}")
             if rec.method in models:
-                result = evaluate(cache[key], dataset, progress=False)
+                result = evaluate(cache[key[:3]], dataset, progress=False, refine=rec.refine)
             else:
                 result = evaluate(opencv_flow(rec.method), dataset, progress=False)
             epe[key] = result.metrics["epe"]
@@ -204,6 +226,6 @@ def _fill_epe(records: list[BenchRecord], models: Mapping[str, NeuFlow], dataset
         if rec.epe is None or rec.method not in models:
             continue
         refs = [(r.backend != rec.backend, r.epe) for r in records if r.method == rec.method and r.precision == "fp32"
-                and r.epe is not None and r.epe > 0]
+                and r.refine == rec.refine and r.epe is not None and r.epe > 0]
         if refs:
             rec.epe_change_vs_fp32 = rec.epe / min(refs, key=lambda x: x[0])[1] - 1

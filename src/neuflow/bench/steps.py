@@ -18,6 +18,7 @@ from ..errors import InputError
 from ..models import NeuFlow
 from ..options import BENCH_BACKENDS, DTYPES, check_choice
 from ..precision import prepare_for_inference
+from ..variational import VariationalParams, gray_images, refine_batch, resolve_refine
 from .records import Job
 
 _DIS = {"dis_ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "dis_fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
@@ -51,18 +52,28 @@ def bench_backend(model: NeuFlow, backend: str, precision: str) -> FlowBackend:
                         precision=precision)  # type: ignore[arg-type]
 
 
-def neuflow_step(backend: FlowBackend, img0: Tensor, img1: Tensor, mode: str, output: str) -> Callable[[], None]:
-    """A no-argument callable that runs one pair (pair mode) or one new frame (stream mode) through ``backend``."""
+def neuflow_step(backend: FlowBackend, img0: Tensor, img1: Tensor, mode: str, output: str,
+                 refine: VariationalParams | None = None) -> Callable[[], None]:
+    """A no-argument callable that runs one pair (pair mode) or one new frame (stream mode) through
+    ``backend``, then the variational refinement ``refine`` of its full-resolution flow (None: none),
+    grey conversion of the new frame included, as :func:`neuflow.estimate_flow` runs it."""
     if mode == "pair":
         def pair() -> None:
-            backend.pair(img0, img1, output=output)
+            flows = backend.pair(img0, img1, output=output)
+            if refine is not None:
+                refine_batch(gray_images(img0), gray_images(img1), flows[-1], refine)
         return pair
     frames, context = (img0, img1), output != "s8"
-    state = {"prev": backend.encode(img0, context=context), "i": 1}
+    state = {"prev": backend.encode(img0, context=context), "i": 1, "gray": gray_images(img0)}
 
     def stream() -> None:
-        new = backend.encode(frames[state["i"] % 2], context=context)
-        backend.decode(state["prev"], new, output=output)
+        frame = frames[state["i"] % 2]
+        new = backend.encode(frame, context=context)
+        flows = backend.decode(state["prev"], new, output=output)
+        if refine is not None:
+            gray = gray_images(frame)
+            refine_batch(state["gray"], gray, flows[-1], refine)
+            state["gray"] = gray
         state["prev"], state["i"] = new, state["i"] + 1
     return stream
 
@@ -167,4 +178,5 @@ def make_step(models: Mapping[str, NeuFlow], job: Job, device: torch.device, cac
     if key not in cache:
         cache[key] = bench_backend(models[job.method], job.backend, job.precision)
     backend = cache[key]
-    return neuflow_step(backend, img0, img1, job.mode, job.output), backend
+    refine = resolve_refine(job.refine)  # "none" or "variational": the defaults
+    return neuflow_step(backend, img0, img1, job.mode, job.output, refine), backend

@@ -10,9 +10,14 @@ library calls.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import os
+import select
 import sys
-from typing import Sequence
+import warnings
+from pathlib import Path
+from typing import Iterator, Sequence
 
 from ..errors import NeuFlowError
 
@@ -31,6 +36,21 @@ def positive_int(text: str) -> int:
     return value
 
 
+def _out_of_memory(exc: RuntimeError) -> bool:
+    """True for torch's allocation failures ("DefaultCPUAllocator: can't allocate memory", CUDA out of memory)."""
+    return type(exc).__name__ == "OutOfMemoryError" or "can't allocate memory" in str(exc)
+
+
+def _stdout_closed() -> bool:
+    """True when stdout is a pipe whose reader has gone (``neuflow weights list | head -1``)."""
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & select.POLLERR for _, events in poller.poll(0))
+    except (OSError, ValueError, AttributeError):  # no fileno (a captured stdout), or no poll on this system
+        return False
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .. import __version__
 
@@ -46,12 +66,48 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@contextlib.contextmanager
+def _one_line_warnings(command: str) -> Iterator[None]:
+    """neuflow's own warnings printed as ``neuflow COMMAND: warning: ...`` lines (others as Python
+    formats them; a recorder such as pytest's still records them all)."""
+    package = Path(__file__).resolve().parents[1]
+    formatted = warnings.formatwarning
+
+    def one_line(message, category, filename, lineno, line=None):  # noqa: ANN001 (warnings' signature)
+        if issubclass(category, UserWarning) and Path(filename).resolve().is_relative_to(package):
+            return f"neuflow {command}: warning: {message}\n"
+        return formatted(message, category, filename, lineno, line)
+    warnings.formatwarning = one_line
+    try:
+        yield
+    finally:
+        warnings.formatwarning = formatted
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``neuflow`` console script; returns the exit code."""
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
+    if argv == ["--version"]:  # answered before the subcommands are registered: they import torch (seconds)
+        from .._version import __version__
+
+        print(f"neuflow {__version__}")
+        return 0
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        if hasattr(args, "threads"):  # the commands that compute (cli.args.add_threads_arg)
+            from .._threads import use_threads
+
+            args.threads = use_threads(args.threads)
+        with _one_line_warnings(args.command):
+            code = int(args.func(args) or 0)
+        sys.stdout.flush()  # a reader that closed the pipe early (| head -1) shows here, not at exit
+        return code
+    except BrokenPipeError:
+        if not _stdout_closed():
+            raise
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nothing more to say to a closed pipe
+        return 0
     except NeuFlowError as exc:
         print(f"neuflow {args.command}: error: {exc}", file=sys.stderr)
         return 2
@@ -61,9 +117,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:  # disk full, permission denied, ... outside our own checks
         print(f"neuflow {args.command}: error: {exc}", file=sys.stderr)
         return 1
-    except MemoryError:  # anywhere, e.g. a huge input that passed every size check: one line, not a traceback
-        print(f"neuflow {args.command}: error: out of memory (MemoryError); use smaller inputs (e.g. --max-side) "
-              "or a machine with more memory", file=sys.stderr)
+    except (MemoryError, RuntimeError) as exc:  # a huge input that passed every size check: one line, not a traceback
+        if not isinstance(exc, MemoryError) and not _out_of_memory(exc):
+            raise
+        print(f"neuflow {args.command}: error: out of memory ({type(exc).__name__}); use smaller inputs (e.g. "
+              "--max-side) or a machine with more memory", file=sys.stderr)
         return 1
 
 

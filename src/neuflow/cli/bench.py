@@ -8,8 +8,7 @@ import sys
 from .. import bench
 from .._fileio import atomic_path
 from ..models import VARIANT_ALIASES, VARIANTS
-from . import positive_int
-from .args import add_weights_arg, size_arg
+from .args import add_refine_arg, add_threads_arg, add_weights_arg, size_arg
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -29,8 +28,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--backend", nargs="+", default=["eager"], choices=bench.BACKENDS, dest="backends",
                    help="eager: fp32 model under autocast; prepared: neuflow.precision.prepare_for_inference; "
                         "openvino: compiled by OpenVINO (CPU)")
+    add_refine_arg(p, several=True)
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
-    p.add_argument("--threads", type=positive_int, help="torch and OpenCV threads (default: unchanged)")
+    add_threads_arg(p)
     p.add_argument("--batch", type=int, default=1)
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--repeats", type=int, default=10)
@@ -77,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
         outputs=tuple(args.outputs), precisions=tuple(args.precisions), backends=tuple(args.backends),
         device=args.device, threads=args.threads, batch=args.batch, warmup=args.warmup, repeats=args.repeats,
         peers=tuple(args.peers), memory=not args.no_memory, flops=not args.no_flops,
-        budget_gb=None if args.no_memory else args.budget_gb, yardstick=not args.no_yardstick)
+        budget_gb=None if args.no_memory else args.budget_gb, yardstick=not args.no_yardstick,
+        refines=tuple(args.refines))
     config.check()
     model, random_weights = _model(args.weights, args.model)
     accuracy_name = args.accuracy or ("motorcycle" if args.plot else None)

@@ -17,6 +17,7 @@ import numpy as np
 from ..data.registry import DATASETS, ROOT_NAMES, build
 from ..errors import InputError
 from ..viz import PreviewRow, preview_grid
+from .args import add_threads_arg
 
 _PASS_DATASETS = tuple(n for n in ROOT_NAMES if DATASETS[n].passes)
 _SPLIT_DATASETS = tuple(n for n in ROOT_NAMES if DATASETS[n].splits)
@@ -51,6 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--shuffle", action="store_true",
                    help="pick random samples instead of consecutive ones (datasets and stages)")
     p.add_argument("--seed", type=int, default=0, help="seed of --shuffle, the generator and the augmentation")
+    add_threads_arg(p)
     p.add_argument("--height", type=int, default=192, help="height in pixels of each tile (default 192)")
     p.add_argument("-o", "--output", type=Path, default=Path("preview.png"), help="PNG to write (default: preview.png)")
     p.set_defaults(func=_preview)

@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+from pathlib import Path
 
 from .._fileio import atomic_path
 from ..data.registry import DATASETS, NAMES, PROTOCOLS
 from ..evaluate import EvalResult, build_dataset, evaluate
 from ..options import COMPUTE_PRECISIONS, EVAL_BACKENDS, PADDINGS, RESOLUTIONS
-from . import positive_int
-from .args import add_weights_arg, size_arg
+from .args import add_refine_arg, add_threads_arg, add_weights_arg, size_arg
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -38,20 +38,38 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--backend", default="torch", choices=EVAL_BACKENDS,
                    help="torch (default) or openvino (the network compiled by OpenVINO, CPU)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
-    p.add_argument("--threads", type=positive_int, help="torch CPU threads")
+    add_threads_arg(p)
+    add_refine_arg(p)
     p.add_argument("--scale", type=float, default=1.0, help="motorcycle: resize factor in (0, 1]")
     p.add_argument("--count", type=int, default=64, help="synthetic: number of pairs")
     p.add_argument("--size", type=size_arg, default=(384, 512), help="synthetic: HxW")
     p.add_argument("--seed", type=int, default=0, help="synthetic: seed")
     p.add_argument("--per-image", action="store_true", help="also print (and save) each image's metrics")
-    p.add_argument("--json", help="write the result as JSON to this path")
-    p.add_argument("--csv", help="write the metrics as CSV to this path (one row per image with --per-image)")
+    p.add_argument("--json", help="write the result as JSON to this .json file (never over an input)")
+    p.add_argument("--csv", help="write the metrics as CSV to this .csv file (one row per image, named after its "
+                                 "first frame, with --per-image)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
 
 
+def _check_outputs(args: argparse.Namespace, dataset: object) -> None:
+    """--json / --csv, before the evaluation runs: the right suffix, and never one of the files the
+    evaluation reads (the weights, the dataset's frames and ground truth), as infer and export refuse."""
+    from .._fileio import check_outputs_not_inputs
+    from ..errors import InputError
+    from ..evaluate import dataset_files
+    from ..pretrained import resolve_weights
+
+    for option, path, suffix in (("--json", args.json, ".json"), ("--csv", args.csv, ".csv")):
+        if path is not None and Path(path).suffix.lower() != suffix:
+            raise InputError(f"{option} {path}: the file must end in {suffix}")
+    if args.json or args.csv:
+        check_outputs_not_inputs((args.json, args.csv), [resolve_weights(args.weights), *dataset_files(dataset)],
+                                 hint="write the results to another path")
+
+
 def _write_csv(path: str, result: EvalResult) -> None:
-    rows = [dict(image=str(i), **m) for i, m in enumerate(result.per_image or [])]
+    rows = [dict(m, image=m.get("image", str(i))) for i, m in enumerate(result.per_image or [])]
     rows.append(dict(image="pooled", **result.metrics))
     fields = ["image", *sorted({k for r in rows for k in r if k != "image"})]
     with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
@@ -61,18 +79,15 @@ def _write_csv(path: str, result: EvalResult) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
     from ..checkpoint import load_model
     from ..precision import resolve_device
 
-    if args.threads:
-        torch.set_num_threads(args.threads)
     protocol = PROTOCOLS[args.dataset]
     model = load_model(args.weights, device=resolve_device(args.device))
     dataset = build_dataset(args.dataset, args.root, split=args.split, pass_name=args.pass_name,
                             kitti_flow=args.kitti_flow, scale=args.scale, count=args.count, size=args.size,
                             seed=args.seed)
+    _check_outputs(args, dataset)
     max_flow = args.max_flow if args.max_flow is not None else protocol.max_flow
     if args.backend == "openvino":  # compiled in the precision; evaluate runs it as built
         from ..backends import open_backend
@@ -80,15 +95,16 @@ def run(args: argparse.Namespace) -> int:
         model = open_backend(model, backend="openvino", device=args.device, precision=args.precision)
     result = evaluate(model, dataset, padding=args.padding or protocol.padding, max_flow=max_flow,
                       resolution=args.resolution, precision=args.precision, per_image=args.per_image,
-                      progress=not args.no_progress)
+                      progress=not args.no_progress, refine=args.refine)
     result.settings.update(dataset=args.dataset, weights=args.weights or "default", split=args.split
                            or protocol.split, pass_name=getattr(dataset, "pass_name", None), backend=args.backend,
                            precision=args.precision)
     print(result.table(f"{args.dataset} ({args.resolution}, {result.n_images} pairs)"))
     if args.per_image:
-        print("\n| image | epe | outlier_3px | fl_all | pixels |\n| --- | --- | --- | --- | --- |")
+        print("\n| # | image | epe | outlier_3px | fl_all | pixels |\n| --- | --- | --- | --- | --- | --- |")
         for i, m in enumerate(result.per_image or []):
-            print(f"| {i} | {m['epe']:.4f} | {m['outlier_3px']:.2f} | {m['fl_all']:.2f} | {int(m['n_pixels'])} |")
+            print(f"| {i} | {m['image']} | {m['epe']:.4f} | {m['outlier_3px']:.2f} | {m['fl_all']:.2f} "
+                  f"| {int(m['n_pixels'])} |")
     if args.json:
         text = json.dumps(result.to_dict(), indent=2, allow_nan=False)
         with atomic_path(args.json) as tmp:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..options import ONNX_EXPORTERS, PADDINGS
-from .args import add_weights_arg
+from .args import add_threads_arg, add_weights_arg
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -33,6 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                       help="how inputs are padded to a multiple of 16, frozen into the file: sintel (default: split "
                            "evenly, replicated edges) or kitti (all height padding at the bottom, as the KITTI protocol)")
     onnx.add_argument("--no-check", action="store_true", help="skip the checker and the ONNX Runtime comparison")
+    add_threads_arg(onnx)
     onnx.set_defaults(func=_run)
 
 

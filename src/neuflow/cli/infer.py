@@ -10,7 +10,7 @@ from pathlib import Path
 from ..backends import AUTO_OPENVINO_MIN_FRAMES
 from ..backends.openvino import CACHE_ENV
 from ..options import BACKENDS, BAD_FRAME_ACTIONS, FLOW_OUTPUTS, OUTPUT_FORMATS, PADDINGS, PRECISIONS, VIDEO_SCALES
-from .args import add_weights_arg
+from .args import add_refine_arg, add_threads_arg, add_weights_arg
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -34,6 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               "else torch")
     backend.add_argument("--onnx", default=None, help="ONNX file for --backend onnxruntime (neuflow export onnx)")
     backend.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
+    add_threads_arg(backend)
     backend.add_argument("--precision", choices=PRECISIONS, default="auto",
                          help="auto (default): the fastest measured for the device (bf16 on CPUs with AMX or "
                               "AVX512-BF16, fp16 on CUDA, else fp32); or fp32, bf16, fp16 (CUDA), int8 (OpenVINO on the CPU: "
@@ -45,6 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               "back): sintel (default: split evenly, replicated edges) or kitti (all height padding "
                               "at the bottom, as the KITTI protocol)")
     backend.add_argument("--batch-size", type=int, default=1, help="frame pairs per network call")
+    add_refine_arg(backend)
     size = backend.add_mutually_exclusive_group()
     size.add_argument("--max-side", type=int, default=None,
                       help="shrink frames so the longer side is at most this (flow is resized back)")
@@ -54,7 +56,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="resize frames whose size differs from the first frame instead of stopping")
     frames.add_argument("--on-bad-frame", choices=BAD_FRAME_ACTIONS, default="stop",
                         help="unreadable frame in a folder or video: stop with an error (default) or skip it")
-    frames.add_argument("--max-frames", type=int, default=None, help="stop after this many frames (cameras)")
+    frames.add_argument("--max-frames", type=int, default=None,
+                        help="stop after this many frames of any input (a camera, a video, a folder or a glob)")
     frames.add_argument("--skip-existing", action="store_true", help="skip pairs whose outputs already exist")
     frames.add_argument("--max-radius", type=float, default=None,
                         help="fixed colour-wheel radius in pixels for color and mp4 (default: per image for color; "
@@ -74,7 +77,7 @@ def _run(args: argparse.Namespace) -> int:
     config = InferConfig(
         inputs=tuple(args.inputs), output_dir=args.output, formats=tuple(dict.fromkeys(args.formats)),
         weights=args.weights, onnx=args.onnx, backend=args.backend, device=args.device, precision=args.precision,
-        output=args.flow_output, max_side=args.max_side, scale=args.scale, padding=args.padding,
+        output=args.flow_output, max_side=args.max_side, scale=args.scale, padding=args.padding, refine=args.refine,
         batch_size=args.batch_size, max_radius=args.max_radius, video_scale=args.video_scale, arrows=args.arrows,
         skip_existing=args.skip_existing, resize_frames=args.resize_frames, on_bad_frame=args.on_bad_frame,
         max_frames=args.max_frames, fps=args.fps, progress=not args.no_progress)

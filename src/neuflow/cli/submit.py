@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..options import BAD_FRAME_ACTIONS
 from ..submit import SUBMIT_DATASETS
-from .args import add_weights_arg
+from .args import add_refine_arg, add_threads_arg, add_weights_arg
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -25,6 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", required=True, type=Path, help="the submission folder (created if needed)")
     add_weights_arg(p)
     p.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
+    add_threads_arg(p)
+    add_refine_arg(p)
     p.add_argument("--on-bad-frame", choices=BAD_FRAME_ACTIONS, default="stop",
                    help="unreadable frame: stop with an error naming it (default), or skip its pair, list it and "
                         "exit with 1 (the submission is then incomplete)")
@@ -36,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     from ..submit import submit
 
     summary = submit(args.dataset, args.root, args.output, weights=args.weights, device=args.device,
-                     on_bad_frame=args.on_bad_frame, progress=not args.no_progress)
+                     on_bad_frame=args.on_bad_frame, progress=not args.no_progress, refine=args.refine)
     print(f"{summary.written} flow file(s) written to {summary.output_dir}")
     if summary.skipped:
         print(f"neuflow submit: {len(summary.skipped)} pair(s) skipped (unreadable frames); the submission is "

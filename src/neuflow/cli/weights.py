@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
+from typing import Iterator
+
+from ..pretrained import FETCH_DEADLINE, MAX_DOWNLOAD_BYTES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -17,9 +22,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     listing = actions.add_parser("list", help="the registry: names, files, training data, paper metrics, status")
     listing.set_defaults(func=_list)
     fetch = actions.add_parser("fetch", help="download weights into the cache (checked, atomic)",
-                               description="Download into the cache with a progress bar. The file is checked (byte "
-                                           "count, SHA-256 where known, a strict load into NeuFlow v1) before it "
-                                           "appears; a failed download leaves nothing behind.")
+                               description="Download into the cache with a progress bar. The file is checked (at "
+                                           f"most {MAX_DOWNLOAD_BYTES >> 20} MiB within {FETCH_DEADLINE / 60:g} "
+                                           "minutes, byte count, SHA-256 where known, the loader's checks, a strict "
+                                           "load into NeuFlow v1) before it appears; a failed or interrupted "
+                                           "download leaves nothing behind. A cached file is checked, not "
+                                           "downloaded again (unless --force).")
     fetch.add_argument("names", nargs="+", metavar="NAME", help="registry names (see neuflow weights list)")
     fetch.add_argument("--force", action="store_true", help="download again even if cached")
     fetch.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -30,7 +38,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _list(args: argparse.Namespace) -> int:
-    from ..pretrained import WEIGHTS, is_available, weights_path
+    from .._fileio import sweep_leftovers
+    from ..pretrained import WEIGHTS, is_available, weights_dir, weights_path
+
+    sweep_leftovers(weights_dir())  # temporary files of a killed fetch
 
     for info in WEIGHTS.values():
         where = weights_path(info.name)
@@ -43,6 +54,7 @@ def _list(args: argparse.Namespace) -> int:
         print(f"  licence   {info.license}")
         metrics = ", ".join(f"{k} {v:g}" for k, v in info.metrics.items())
         print(f"  metrics   {metrics} ({info.metrics_source})")
+        print(f"  refine    {info.refine} (what --refine auto runs after the network with these weights)")
         registered = info.sha256 or ("none (bundled)" if info.bundled else "unknown (a fetch verifies by a strict "
                                                                           "state-dict load)")
         on_disk = f"; file on disk: {_sha256(where)}" if where.is_file() else ""
@@ -60,14 +72,34 @@ def _sha256(path) -> str:
     return digest.hexdigest()
 
 
+@contextlib.contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM (``kill``, a job scheduler) stops a download as Ctrl-C does: its temporary file is removed."""
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:  # not the main thread: signals cannot be handled here
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _fetch(args: argparse.Namespace) -> int:
-    from ..pretrained import fetch_weights, is_available, weights_info
+    from ..pretrained import fetch_command, fetch_weights, is_available, weights_info
 
     infos = {weights_info(name).name: weights_info(name) for name in args.names}  # all checked before any download
     for info in infos.values():
         cached = is_available(info.name) and not args.force
-        path = fetch_weights(info.name, force=args.force, progress=not args.no_progress)
-        note = "bundled" if info.bundled else "already cached" if cached else f"downloaded from {info.url}"
+        with _sigterm_interrupts():
+            path = fetch_weights(info.name, force=args.force, progress=not args.no_progress)
+        note = ("bundled" if info.bundled else
+                f"already cached and checked; `{fetch_command(info.name)} --force` downloads it again" if cached else
+                f"downloaded from {info.url}")
         print(f"{info.name}: {path} ({note})")
     return 0
 

@@ -12,8 +12,9 @@ Every dataset is a :class:`torch.utils.data.Dataset` whose items are
 previews). Datasets mix with integer multipliers: ``40 * sintel + 200 * kitti``;
 :mod:`neuflow.data.stages` builds the spec's training stages (section 7.3) from them.
 
-Each ``root`` is the dataset's own folder (drawn in its class docstring); a missing
-folder raises :class:`~neuflow.errors.MissingFileError` naming the expected path.
+Each ``root`` is the dataset's own folder (drawn in its class docstring) or, as torchvision takes
+it, the folder above (``Sintel(root)`` reads ``root/Sintel``, its official or torchvision name); a
+missing folder raises :class:`~neuflow.errors.MissingFileError` naming the expected path.
 :mod:`neuflow.data.registry` builds them by name and also takes a folder holding them
 (``datasets/`` with ``Sintel/``, ``KITTI/`` or torchvision's ``KittiFlow/``...).
 """
@@ -59,6 +60,15 @@ def verify_str_arg(name: str, value: str, allowed: Sequence[str]) -> str:
 def _passes(pass_name: str) -> tuple[str, ...]:
     """The render passes of ``pass_name``: ``"both"`` is clean then final."""
     return ("clean", "final") if pass_name == "both" else (verify_str_arg("pass_name", pass_name, ("clean", "final")),)
+
+
+def _own_folder(root: str | Path, names: Sequence[str], layout: Sequence[str]) -> Path:
+    """``root`` if it holds a ``layout`` folder, else the first ``root/<name>`` that does, else ``root``."""
+    root = Path(root)
+    for candidate in (root, *(root / name for name in names)):
+        if any((candidate / part).is_dir() for part in layout):
+            return candidate
+    return root
 
 
 def _need_dir(path: Path, hint: str) -> Path:
@@ -223,7 +233,8 @@ class FlyingChairs(FlowDataset):
     def __init__(self, root: str | Path, split: str = "train", *, split_file: str | Path | None = None,
                  augmentor: Augmentor | None = None) -> None:
         super().__init__(augmentor=augmentor)
-        self.root, self.split = Path(root), verify_str_arg("split", split, ("train", "val"))
+        self.root = _own_folder(root, ("FlyingChairs_release", "FlyingChairs"), ("data",))
+        self.split = verify_str_arg("split", split, ("train", "val"))
         data = _need_dir(self.root / "data", "FlyingChairs *_img1.ppm, *_img2.ppm, *_flow.flo files")
         split_path = Path(split_file) if split_file is not None else self.root / "FlyingChairs_train_val.txt"
         if not split_path.is_file():
@@ -277,7 +288,7 @@ class FlyingThings3D(FlowDataset):
                  directions: Sequence[str] = ("into_future", "into_past"), occlusion_filter: bool = False,
                  augmentor: Augmentor | None = None) -> None:
         super().__init__(augmentor=augmentor)
-        self.root = Path(root)
+        self.root = _own_folder(root, ("FlyingThings3D",), ("frames_cleanpass", "frames_finalpass", "optical_flow"))
         self.split, self.pass_name = verify_str_arg("split", split, ("train", "test")), pass_name
         passes = _passes(pass_name)
         for d in directions:
@@ -339,7 +350,7 @@ class Sintel(FlowDataset):
     def __init__(self, root: str | Path, split: str = "train", pass_name: str = "clean", *,
                  augmentor: Augmentor | None = None) -> None:
         super().__init__(augmentor=augmentor)
-        self.root = Path(root)
+        self.root = _own_folder(root, ("Sintel",), ("training", "test"))
         self.split, self.pass_name = verify_str_arg("split", split, ("train", "test")), pass_name
         base = self.root / ("training" if split == "train" else "test")
         for name in _passes(pass_name):
@@ -384,7 +395,8 @@ class KittiFlow(FlowDataset):
     def __init__(self, root: str | Path, split: str = "train", *, flow_type: str = "flow_occ",
                  augmentor: Augmentor | None = None) -> None:
         super().__init__(augmentor=augmentor)
-        self.root, self.split = Path(root), verify_str_arg("split", split, ("train", "test"))
+        self.root = _own_folder(root, ("KITTI", "KittiFlow"), ("training", "testing"))
+        self.split = verify_str_arg("split", split, ("train", "test"))
         self.flow_type = verify_str_arg("flow_type", flow_type, ("flow_occ", "flow_noc"))
         base = self.root / ("training" if split == "train" else "testing")
         images = _need_dir(base / "image_2", "KITTI *_10.png / *_11.png frames")
@@ -424,7 +436,7 @@ class HD1K(FlowDataset):
 
     def __init__(self, root: str | Path, *, augmentor: Augmentor | None = None) -> None:
         super().__init__(augmentor=augmentor)
-        self.root = Path(root)
+        self.root = _own_folder(root, ("HD1K", "hd1k"), ("hd1k_input", "hd1k_flow_gt"))
         images = _need_dir(self.root / "hd1k_input" / "image_2", "HD1K frames")
         fdir = _need_dir(self.root / "hd1k_flow_gt" / "flow_occ", "HD1K flow PNGs")
         seqs = sorted({p.name.split("_")[0] for p in fdir.glob("*_*.png")})

@@ -5,6 +5,8 @@ Both use one attention head over all 1/16 tokens (scale 1/sqrt(d)).
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -24,7 +26,14 @@ def attention(q: Tensor, k: Tensor, v: Tensor) -> Tensor:
     e = v.shape[-1]
     if e < q.shape[-1]:
         v = F.pad(v, (0, q.shape[-1] - e))
-    out = F.scaled_dot_product_attention(q.unsqueeze(1), k.unsqueeze(1), v.unsqueeze(1))  # [B, 1, N, d]
+    # The inputs' dtype decides the precision: autocast would run this in bf16/fp16 even where the
+    # caller cast to float32 (global matching, flow self-attention), so it is turned off here.
+    device = q.device.type
+    off = torch.autocast(device, enabled=False) if torch.is_autocast_enabled(device) else contextlib.nullcontext()
+    with off:
+        dtype = torch.promote_types(torch.promote_types(q.dtype, k.dtype), v.dtype)
+        out = F.scaled_dot_product_attention(q.unsqueeze(1).to(dtype), k.unsqueeze(1).to(dtype),
+                                             v.unsqueeze(1).to(dtype))  # [B, 1, N, d]
     return out[:, 0, :, :e]
 
 

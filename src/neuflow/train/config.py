@@ -24,7 +24,7 @@ import yaml
 from .._bounded import check_tree_size
 from ..configs import from_mapping, parse_override, set_dotted, to_plain, yaml_problem
 from ..errors import FileFormatError, InputError, MissingFileError
-from ..options import ComputePrecision as Precision
+Precision = Literal["auto", "fp32", "bf16", "fp16"]
 BatchNormMode = Literal["batch", "frozen", "sync"]
 ScheduleKind = Literal["onecycle", "step", "constant"]
 
@@ -114,6 +114,11 @@ class OptimConfig:
 
     ``fused``: PyTorch's fused AdamW kernel (one pass over all parameters; the same update up to
     rounding), on the devices that have it (CPU and CUDA).
+
+    ``ema_decay``: keep an exponential moving average of the weights (and BatchNorm statistics),
+    updated after every step as ``ema = decay * ema + (1 - decay) * weights``; 0 turns it off.
+    With it on, validation, ``best.pt`` selection and ``--export`` use the averaged weights (the
+    raw ones stay in the checkpoint for resuming). 0.999 averages over about the last 1000 steps.
     """
 
     lr: float = 4e-4
@@ -122,6 +127,7 @@ class OptimConfig:
     eps: float = 1e-8
     grad_clip: float = 1.0
     fused: bool = True
+    ema_decay: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -171,13 +177,26 @@ class ValConfig:
     """Validation during training (every ``every`` steps, on rank 0).
 
     Attributes:
-        sets: names among ``"synthetic"`` (held-out generator split), ``"motorcycle"`` (the real
-            Middlebury pair, full size), ``"chairs"``, ``"things"``, ``"sintel"``, ``"kitti"``.
-        synthetic_count: images of the held-out synthetic split.
+        sets: names among ``"synthetic"`` (the generator's held-out split, drawn from the training
+            data's own distribution), ``"synthetic_default"`` (the held-out split of the generator's
+            default distribution, the same whatever the recipe), ``"stereo"`` (held-out stereo-like
+            scenes only: horizontal motion, nearer layers moving more), ``"rigid"`` (the easy rigid
+            split, :mod:`neuflow.data.rigid`: held-out photographs moved by small homographies),
+            ``"motorcycle"`` (the real Middlebury pair, full size; for reporting, not selection),
+            ``"chairs"``, ``"things"``, ``"sintel"``, ``"kitti"``.
+        synthetic_count: pairs of each synthetic split (``synthetic``, ``synthetic_default``, ``stereo``).
         synthetic_size: their size ``(H, W)``.
         synthetic_seed: their generator seed (the generator's "val" split never meets a training scene).
+        rigid_count: pairs of the rigid split.
+        rigid_size: their size ``(H, W)``.
+        rigid_folder: the photograph library whose held-out part makes the rigid split (None: the
+            checkout's ``training/textures/library``).
         max_images: cap on the images of each dataset set (None: all).
-        best: metric whose minimum selects ``best.pt``, e.g. ``"motorcycle/epe"``.
+        best: metric whose minimum selects ``best.pt``, e.g. ``"synthetic/epe"``, or
+            ``"select/score"``: the mean over ``select_sets`` of ``epe + outlier_1px / 100`` (end-point
+            error in pixels plus the share of pixels over 1 px, so that both gross errors and
+            sub-pixel precision count).
+        select_sets: the sets of ``select/score`` (each must be in ``sets``).
     """
 
     every: int = 500
@@ -185,8 +204,12 @@ class ValConfig:
     synthetic_count: int = 32
     synthetic_size: tuple[int, int] = (256, 320)
     synthetic_seed: int = 0
+    rigid_count: int = 64
+    rigid_size: tuple[int, int] = (320, 448)
+    rigid_folder: str | None = None
     max_images: int | None = None
     best: str = "synthetic/epe"
+    select_sets: tuple[str, ...] = ("synthetic_default", "stereo", "rigid")
 
 
 @dataclass(frozen=True)
@@ -210,8 +233,10 @@ class TrainConfig:
         max_minutes: end this invocation after this much wall-clock time (checked every step).
         checkpoint_every: steps between checkpoints (also after every validation).
         keep_last: step checkpoints kept (plus ``best.pt`` and the final one).
-        precision: ``"fp32"``, ``"bf16"`` (autocast, CPU or CUDA) or ``"fp16"`` (autocast +
-            GradScaler, CUDA only).
+        precision: ``"auto"`` (bf16 on CPUs with native bfloat16, AMX or AVX512-BF16, fp32 on other
+            CPUs, where bf16 is emulated and a step is 20-30x slower; bf16 on CUDA GPUs that support
+            it, else fp16), ``"fp32"``, ``"bf16"`` (autocast, CPU or CUDA) or ``"fp16"`` (autocast +
+            GradScaler, CUDA only). The log's start row records the CPU and the precision used.
         device: ``"auto"`` (CUDA if available), ``"cpu"`` or ``"cuda"``.
         threads: CPU threads for intra-op parallelism (None: torch's default).
         seed: seed of the model initialisation.
@@ -225,7 +250,7 @@ class TrainConfig:
     max_minutes: float | None = None
     checkpoint_every: int = 500
     keep_last: int = 3
-    precision: Precision = "bf16"
+    precision: Precision = "auto"
     device: Literal["auto", "cpu", "cuda"] = "auto"
     threads: int | None = None
     seed: int = 0
@@ -249,8 +274,8 @@ def _validate(cfg: TrainConfig) -> None:
     for name, value in positive.items():
         if value < 1:
             raise InputError(f"config {name} must be >= 1, got {value}")
-    if cfg.threads is not None and cfg.threads < 1:
-        raise InputError(f"config threads must be >= 1 or null (torch's default), got {cfg.threads}")
+    if cfg.threads is not None and not 1 <= cfg.threads <= 1024:
+        raise InputError(f"config threads must be >= 1 or null (torch's default), at most 1024, got {cfg.threads}")
     if cfg.stop_after_steps is not None and cfg.stop_after_steps < 1:
         raise InputError(f"config stop_after_steps must be >= 1 or null, got {cfg.stop_after_steps}")
     if cfg.data.sample_retries < 0:
@@ -265,6 +290,8 @@ def _validate(cfg: TrainConfig) -> None:
                          f"{cfg.data.source!r} with {len(cfg.data.mixture)} mixture parts")
     if cfg.max_minutes is not None and not 0 < cfg.max_minutes < float("inf"):
         raise InputError(f"config max_minutes must be a positive number or null, got {cfg.max_minutes}")
+    if not 0 <= cfg.optim.ema_decay < 1:
+        raise InputError(f"config optim.ema_decay must be in [0, 1) (0: no weight average), got {cfg.optim.ema_decay}")
     if not 0 < cfg.optim.lr < float("inf"):
         raise InputError(f"config optim.lr must be > 0, got {cfg.optim.lr}")
     if len(cfg.loss.weights) != 2:
@@ -275,12 +302,51 @@ def _validate(cfg: TrainConfig) -> None:
                          f"got {list(cfg.loss.s16_weights)}")
     if not cfg.loss.match_weight >= 0:
         raise InputError(f"config loss.match_weight must be >= 0, got {cfg.loss.match_weight}")
+    import math  # the numbers the optimiser, the schedule and the loss take: refused here, not as a traceback
+
+    def real(v: Any) -> bool:
+        return isinstance(v, (int, float)) and math.isfinite(v)
+
+    o, sc, lo = cfg.optim, cfg.schedule, cfg.loss
+    ranges = (("optim.weight_decay", o.weight_decay, real(o.weight_decay) and o.weight_decay >= 0, ">= 0"),
+              ("optim.eps", o.eps, real(o.eps) and o.eps > 0, "> 0"),
+              ("optim.grad_clip", o.grad_clip, o.grad_clip > 0, "> 0 (inf: no clipping)"),
+              ("schedule.warmup_steps", sc.warmup_steps, sc.warmup_steps >= 0, ">= 0"),
+              ("schedule.warmup_start", sc.warmup_start, real(sc.warmup_start) and 0 <= sc.warmup_start <= 1,
+               "in 0..1 (a fraction of optim.lr)"),
+              ("schedule.final", sc.final, real(sc.final) and 0 <= sc.final <= 1, "in 0..1 (a fraction of optim.lr)"),
+              ("schedule.decay", sc.decay, real(sc.decay) and 0 < sc.decay <= 1, "in (0, 1]"),
+              ("schedule.decay_every_validations", sc.decay_every_validations, sc.decay_every_validations >= 1,
+               ">= 1"),
+              ("loss.max_flow", lo.max_flow, lo.max_flow > 0, "> 0 pixels"),
+              ("loss.match_weight", lo.match_weight, real(lo.match_weight), "finite"))
+    for name, value, ok, expected in ranges:
+        if not ok:
+            raise InputError(f"config {name} must be {expected}, got {value}")
+    if len(o.betas) != 2 or not all(real(b) and 0 <= b < 1 for b in o.betas):
+        raise InputError(f"config optim.betas needs 2 numbers in [0, 1) (AdamW's averaging factors), "
+                         f"got {list(o.betas)}")
+    if not all(real(w) and w >= 0 for w in (*lo.weights, *lo.s16_weights)):
+        raise InputError(f"config loss.weights and loss.s16_weights must be finite and >= 0, got {list(lo.weights)} "
+                         f"and {list(lo.s16_weights)}")
+    if not any((*lo.weights, *lo.s16_weights, lo.match_weight)):
+        raise InputError("config loss: every weight is 0 (loss.weights, loss.s16_weights, loss.match_weight), so the "
+                         "loss would be 0 on every step; give at least one a positive weight")
     from ..data.registry import VALIDATION
 
-    known_sets = ("synthetic", "motorcycle", *VALIDATION)
+    known_sets = ("synthetic", "synthetic_default", "stereo", "rigid", "motorcycle", *VALIDATION)
     for name in cfg.val.sets:
         if name not in known_sets:
             raise InputError(f"config val.sets: unknown set {name!r}; known: {', '.join(known_sets)}")
+    if cfg.val.best == "select/score":
+        missing = [name for name in cfg.val.select_sets if name not in cfg.val.sets]
+        if not cfg.val.select_sets or missing:
+            raise InputError(f"config val.best 'select/score' averages val.select_sets over sets that val.sets "
+                             f"validates; {', '.join(missing) or 'none'} of select_sets "
+                             f"{list(cfg.val.select_sets)} not in val.sets {list(cfg.val.sets)}")
+    if cfg.val.rigid_count < 1 or min(cfg.val.rigid_size) < 32:
+        raise InputError(f"config val.rigid_count must be >= 1 and val.rigid_size at least 32x32, got "
+                         f"{cfg.val.rigid_count} and {list(cfg.val.rigid_size)}")
 
 
 def config_from_dict(values: Mapping[str, Any]) -> TrainConfig:

@@ -291,6 +291,18 @@ def build_val_sets(cfg: ValConfig, data: DataConfig) -> dict[str, tuple[Any, dic
             ds: Any = registry.build("synthetic", split="val", count=cfg.synthetic_count, size=cfg.synthetic_size,
                                      seed=cfg.synthetic_seed, synthetic_config=synthetic_config(data))
             sets[name] = (ds, {"max_flow": 400.0})
+        elif name in ("synthetic_default", "stereo"):  # fixed distributions: comparable across recipes
+            from ..data.synthetic import SyntheticConfig
+
+            config = SyntheticConfig(stereo_share=1.0) if name == "stereo" else SyntheticConfig()
+            ds = registry.build("synthetic", split="val", count=cfg.synthetic_count, size=cfg.synthetic_size,
+                                seed=cfg.synthetic_seed, synthetic_config=config)
+            sets[name] = (ds, {"max_flow": 400.0})
+        elif name == "rigid":
+            from ..data.rigid import RigidPairs
+
+            sets[name] = (RigidPairs(cfg.rigid_count, size=tuple(cfg.rigid_size), seed=cfg.synthetic_seed,
+                                     image_folder=cfg.rigid_folder), {})
         elif name == "motorcycle":
             sets[name] = (registry.build("motorcycle"), {})
         else:  # the official validation sets, by their evaluation protocol

@@ -53,6 +53,7 @@ def model_card(meta: dict[str, Any], *, title: str) -> str:
         f"| steps | {meta['steps']} of {meta['max_steps']} |",
         f"| wall time | {meta['wall_time_h']} h |",
         f"| precision | {meta['precision']} |",
+        f"| weights | {meta.get('weights', 'trained weights')} |",
         f"| optimiser | AdamW lr {meta['optim'].get('lr')}, wd {meta['optim'].get('weight_decay')}, "
         f"clip {meta['optim'].get('grad_clip')} |",
         f"| schedule | {meta['schedule'].get('kind')} |",
@@ -85,8 +86,10 @@ def export_weights(checkpoint: str | os.PathLike, output: str | os.PathLike, *,
         if same_file(card, output):
             raise InputError(f"--card {card} and -o {output} are the same file: give the model card its own path")
     ckpt = load_training_checkpoint(checkpoint)
-    model = model_from_config(ckpt["model_config"], ckpt["model"], source=str(checkpoint))
+    averaged = "ema" in ckpt  # a run with optim.ema_decay > 0: its validation and selection used the average
+    model = model_from_config(ckpt["model_config"], ckpt["ema"] if averaged else ckpt["model"], source=str(checkpoint))
     meta = weights_meta(ckpt, str(checkpoint))
+    meta["weights"] = "exponential moving average" if averaged else "trained weights"
     save_weights(output, model, meta=meta)
     if card is not None:
         atomic_write_bytes(card, model_card(meta, title=Path(output).name).encode())

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import contextlib
+import copy
 import math
 import os
+import platform
 import signal
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -19,7 +22,7 @@ from torch.nn.parallel import DistributedDataParallel
 from ..checkpoint import load_state_dict_checked, read_checkpoint
 from ..errors import InputError, TrainingError
 from ..models import NeuFlow, build_variant
-from ..precision import autocast
+from ..precision import autocast, cpu_has_native_bf16
 from . import distributed as dist_utils
 from .config import TrainConfig, config_to_dict, save_config
 from .data import build_loader, build_train_dataset, build_val_sets, next_batch
@@ -28,7 +31,7 @@ from .loss import flow_loss, matching_loss
 from .schedule import build_scheduler
 from .state import (list_step_checkpoints, load_training_checkpoint, prune_step_checkpoints, resolve_resume,
                     rng_state, save_training_checkpoint, set_rng_state, step_checkpoint_path)
-from .validate import validate
+from .validate import selection_score, validate
 
 
 @dataclass
@@ -99,6 +102,69 @@ def _in_main_thread() -> bool:
     import threading
 
     return threading.current_thread() is threading.main_thread()
+
+
+def resolve_train_precision(precision: str, device: torch.device) -> str:
+    """The compute precision of a training run: ``"auto"`` resolved for ``device`` (see ``TrainConfig``).
+
+    Warns once when ``"bf16"`` is asked for on a CPU that only emulates it.
+    """
+    if precision == "auto":
+        if device.type == "cuda":
+            return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
+        return "bf16" if cpu_has_native_bf16() else "fp32"
+    if precision == "bf16" and device.type == "cpu" and not cpu_has_native_bf16():
+        warnings.warn("precision bf16: this CPU has no native bfloat16 (no AMX or AVX512-BF16), so bf16 is emulated "
+                      "and a training step is 20-30x slower than fp32; use precision: auto or fp32", stacklevel=2)
+    return precision
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as fh:
+            return next((line.split(":", 1)[1].strip() for line in fh if line.startswith("model name")), "unknown")
+    except OSError:
+        return platform.processor() or "unknown"
+
+
+class WeightAverage:
+    """An exponential moving average of a model's state (weights and BatchNorm buffers), in float32.
+
+    Args:
+        model: the network whose state is averaged (read at every :meth:`update`).
+        decay: ``ema = decay * ema + (1 - decay) * current`` per update.
+        state: an earlier average to continue (from a checkpoint's ``"ema"``), or None: start at the
+            model's current state.
+    """
+
+    def __init__(self, model: nn.Module, decay: float, state: dict[str, Tensor] | None = None) -> None:
+        self.model, self.decay = model, decay
+        current = model.state_dict()
+        if state is not None and (not isinstance(state, dict) or set(state) != set(current)
+                                  or not all(isinstance(v, Tensor) and v.shape == current[k].shape
+                                             for k, v in state.items())):
+            raise TrainingError("the checkpoint's weight average ('ema') does not match the model's state: "
+                                "resume it with the model it was trained with, or start a new average from its "
+                                "weights with --init")
+        source = state if state is not None else current
+        self.state = {k: source[k].detach().to(device=v.device, dtype=torch.float32 if v.is_floating_point()
+                                               else v.dtype, copy=True) for k, v in current.items()}
+        self._float = [k for k, v in current.items() if v.is_floating_point()]
+
+    @torch.no_grad()
+    def update(self) -> None:
+        current = self.model.state_dict()
+        torch._foreach_lerp_([self.state[k] for k in self._float], [current[k].float() for k in self._float],
+                             1.0 - self.decay)
+        for k, v in current.items():
+            if not v.is_floating_point():
+                self.state[k].copy_(v)
+
+    def averaged_model(self) -> NeuFlow:
+        """A copy of the model (eval mode) holding the averaged state."""
+        averaged = copy.deepcopy(self.model)
+        averaged.load_state_dict(self.state)
+        return averaged.eval()
 
 
 def _check_precision(cfg: TrainConfig, device: torch.device) -> None:
@@ -189,6 +255,7 @@ def _check_resume_step(ckpt_path: Path, step: int, max_steps: int) -> None:
 def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike | None,
          overwrite: bool = False) -> FitResult:
     _check_precision(cfg, info.device)
+    precision = resolve_train_precision(cfg.precision, info.device)
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
     run_dir = Path(cfg.out_dir)
@@ -217,7 +284,7 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
                                   weight_decay=cfg.optim.weight_decay,
                                   fused=cfg.optim.fused and info.device.type in ("cpu", "cuda") or None)
     scheduler = build_scheduler(optimizer, cfg.schedule, max_steps=cfg.max_steps, val_every=cfg.val.every)
-    scaler = torch.amp.GradScaler(info.device.type, enabled=cfg.precision == "fp16")
+    scaler = torch.amp.GradScaler(info.device.type, enabled=precision == "fp16")
     step, elapsed, best, last_val = 0, 0.0, {"metric": cfg.val.best, "value": None}, {}
     if ckpt is not None:
         optimizer.load_state_dict(ckpt["optimizer"])
@@ -230,6 +297,9 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
         last_val = dict(ckpt.get("last_val") or {})
         if info.is_main:
             set_rng_state(ckpt["rng"])
+    average = None
+    if cfg.optim.ema_decay > 0:
+        average = WeightAverage(model, cfg.optim.ema_decay, state=(ckpt or {}).get("ema"))
 
     train_set = build_train_dataset(cfg.data)
     val_sets = build_val_sets(cfg.val, cfg.data) if info.is_main else {}
@@ -242,7 +312,9 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
                            progress=cfg.log.progress)
         logger.row("start", step, {"resumed_from": str(ckpt_path) if ckpt_path else None,
                                    "world_size": info.world_size, "device": str(info.device),
-                                   "threads": torch.get_num_threads(), "config": config_to_dict(cfg)})
+                                   "threads": torch.get_num_threads(), "precision": precision,
+                                   "cpu": _cpu_name(), "cpu_native_bf16": cpu_has_native_bf16(),
+                                   "config": config_to_dict(cfg)})
 
     def checkpoint(path: Path) -> None:
         save_training_checkpoint(path, {
@@ -251,7 +323,8 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
             "scheduler": scheduler.state_dict(), "scaler": scaler.state_dict(), "step": step,
             "rng": rng_state(), "sampler": {"step": step, "samples_seen": step * info.world_size * cfg.data.batch_size},
             "config": config_to_dict(cfg), "best": best, "elapsed_s": elapsed + (time.monotonic() - t0),
-            "last_val": last_val})
+            "last_val": last_val,
+            **({"ema": {k: v.detach().cpu() for k, v in average.state.items()}} if average is not None else {})})
 
     result = FitResult(start_step=step, step=step, last_val=last_val, stopped="error")
     t0 = time.monotonic()
@@ -269,7 +342,7 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
                 img0, img1, flow, valid = (t.to(info.device, non_blocking=True) for t in next_batch(batches))
                 img0, img1 = (t.contiguous(memory_format=memory_format) for t in (img0, img1))
                 matched.clear()
-                with autocast(cfg.precision, info.device):
+                with autocast(precision, info.device):
                     preds = net(img0, img1, output="all" if aux else "full")
                 loss, metrics = flow_loss(preds, flow, valid, weights=weights, max_flow=cfg.loss.max_flow)
                 if matched:
@@ -284,6 +357,8 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
                     scaler.step(optimizer)
                 scaler.update()
                 scheduler.step()
+                if average is not None:
+                    average.update()
                 step += 1
                 loss_value = loss.item()
                 if dist_utils.any_rank(not math.isfinite(loss_value), info):
@@ -321,8 +396,11 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
 
                 validated = step % cfg.val.every == 0 or step == cfg.max_steps
                 if validated and logger is not None and val_sets:
-                    last_val, pictures = validate(model, val_sets, images=logger.tb is not None
+                    last_val, pictures = validate(average.averaged_model() if average is not None else model,
+                                                  val_sets, images=logger.tb is not None
                                                   and cfg.log.images_every_validation)
+                    if cfg.val.best == "select/score":
+                        last_val["select/score"] = selection_score(last_val, cfg.val.select_sets)
                     set_train_mode(net, cfg.model.batch_norm)
                     result.last_val = last_val
                     logger.row("val", step, last_val)

@@ -49,5 +49,10 @@ def validate(model: NeuFlow, sets: dict[str, tuple[Any, dict[str, Any]]], *, ima
     return metrics, pictures
 
 
+def selection_score(metrics: dict[str, float], sets: tuple[str, ...]) -> float:
+    """``select/score``: the mean over ``sets`` of ``epe + outlier_1px / 100`` (see ``ValConfig.best``)."""
+    return float(np.mean([metrics[f"{s}/epe"] + metrics[f"{s}/outlier_1px"] / 100.0 for s in sets]))
+
+
 def _model_kwargs(eval_kwargs: dict[str, Any]) -> dict[str, Any]:
     return {"padding": eval_kwargs["padding"]} if "padding" in eval_kwargs else {}

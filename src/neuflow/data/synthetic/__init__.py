@@ -7,8 +7,7 @@ Modules: :mod:`.scene` (scene building, :func:`generate_pair`, :class:`Synthetic
 """
 
 from .scene import (DEFAULT_BACKGROUND_MOTION, DEFAULT_DISPLACEMENT_BINS, SPLITS, CameraConfig, MotionConfig,
-                    PhotometricConfig,
-                    SyntheticConfig, SyntheticFlowDataset, generate_pair)
+                    PhotometricConfig, StereoConfig, SyntheticConfig, SyntheticFlowDataset, generate_pair)
 
 __all__ = ["DEFAULT_BACKGROUND_MOTION", "DEFAULT_DISPLACEMENT_BINS", "CameraConfig", "MotionConfig", "PhotometricConfig",
-           "SyntheticConfig", "SyntheticFlowDataset", "generate_pair", "SPLITS"]
+           "StereoConfig", "SyntheticConfig", "SyntheticFlowDataset", "generate_pair", "SPLITS"]

@@ -13,7 +13,7 @@ from ...errors import InputError
 from .textures import TEXTURES
 
 #: Shape names, in the order of ``SyntheticConfig.shape_weights``.
-SHAPES = ("polygon", "ellipse", "blob", "bar")
+SHAPES = ("polygon", "ellipse", "blob", "bar", "spokes")
 
 #: Default per-layer translation magnitudes ``(low_px, high_px, weight)``: 10% under 2 px, 20%
 #: 2-10 px, 32% 10-40 px, 25% 40-80 px, 13% 80-130 px (a quarter of 512 is 128).
@@ -33,10 +33,11 @@ def _number(owner: object, name: str, low: float = 0.0, high: float = math.inf) 
         _fail(owner, name, f"a finite number {bounds}", value)
 
 
-def _weights(owner: object, name: str, names: tuple[str, ...]) -> None:
+def _weights(owner: object, name: str, names: tuple[str, ...], at_least: int | None = None) -> None:
+    """``at_least``: a shorter tuple (an older configuration) gives the names it leaves out weight 0."""
     value = getattr(owner, name)
     expected = f"{len(names)} non-negative numbers (weights of {', '.join(names)}) with a positive sum"
-    if not isinstance(value, tuple) or len(value) != len(names):
+    if not isinstance(value, tuple) or not (at_least or len(names)) <= len(value) <= len(names):
         _fail(owner, name, expected, value)
     if any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 for v in value):
         _fail(owner, name, expected, value)
@@ -119,6 +120,39 @@ class MotionConfig:
 
 #: Background (camera-like) motion: same displacements, smaller rotation and zoom.
 DEFAULT_BACKGROUND_MOTION = MotionConfig(rotation_deg=4.0, zoom=0.08, shear=0.03, perspective_prob=0.3)
+
+
+@dataclass(frozen=True)
+class StereoConfig:
+    """Disparities of the stereo-like scenes (``SyntheticConfig.stereo_share``).
+
+    With ``background=None`` (the default) every layer's disparity is drawn from
+    ``SyntheticConfig.background.displacement_bins`` and they are sorted, so the background, which
+    covers most pixels, always gets the smallest. Otherwise the background's disparity is uniform in
+    ``background`` and each foreground layer is nearer by an amount uniform in ``nearer`` (sorted,
+    so that layers drawn later are nearer), capped at ``max_disparity``: the bulk of the pixels
+    then sits in the band of real stereo rigs and close-range scenes.
+
+    Args:
+        background: (min, max) disparity of the background in pixels, or None (the sorted rule).
+        nearer: (min, max) extra disparity of a foreground layer over the background's.
+        max_disparity: the largest disparity of any layer.
+        ground_share: probability that the background is a ground plane seen from above the floor:
+            its disparity grows linearly down the image, from a share of its disparity (uniform in
+            0.15-0.7) at the top row to the full disparity at the bottom row.
+    """
+
+    background: tuple[float, float] | None = None
+    nearer: tuple[float, float] = (0.0, 30.0)
+    max_disparity: float = 130.0
+    ground_share: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.background is not None:
+            _range(self, "background", 0.0, 1000.0)
+        _range(self, "nearer", 0.0, 1000.0)
+        _number(self, "max_disparity", 0.0, 1000.0)
+        _number(self, "ground_share", 0, 1)
 
 
 @dataclass(frozen=True)
@@ -235,7 +269,8 @@ class SyntheticConfig:
     Args:
         num_foreground: (min, max) number of foreground layers, inclusive.
         object_size: (min, max) object radius as a fraction of the image's short side (log-uniform).
-        shape_weights: relative frequency of each shape in :data:`SHAPES`.
+        shape_weights: relative frequency of each shape in :data:`SHAPES` (a 4-tuple, as older
+            configurations give, leaves ``spokes`` out).
         texture_weights: relative frequency of each procedural texture in ``TEXTURES``
             (noise, stripes, checkers, gradient, clutter).
         image_folder: optional folder of natural images used as textures.
@@ -253,6 +288,7 @@ class SyntheticConfig:
         stereo_share: probability that a scene moves like a rectified stereo pair: every layer
             shifts horizontally in one direction, nearer (later) layers by more, with a small
             horizontal slant and no vertical motion.
+        stereo: the disparities of those scenes (see :class:`StereoConfig`).
         camera_share: probability that a (non-stereo) scene is seen by a moving camera: every
             layer is a plane and moves by the homography of one camera motion (see
             :class:`CameraConfig`), instead of each layer moving on its own.
@@ -277,6 +313,7 @@ class SyntheticConfig:
     background: MotionConfig = DEFAULT_BACKGROUND_MOTION
     foreground: MotionConfig = field(default_factory=MotionConfig)
     stereo_share: float = 0.3
+    stereo: StereoConfig = field(default_factory=StereoConfig)
     camera_share: float = 0.0
     camera: CameraConfig = field(default_factory=CameraConfig)
     photometric: PhotometricConfig = field(default_factory=PhotometricConfig)
@@ -284,7 +321,7 @@ class SyntheticConfig:
     def __post_init__(self) -> None:
         _range(self, "num_foreground", 0, 64, integer=True)
         _range(self, "object_size", 0.005, 2.0)
-        _weights(self, "shape_weights", SHAPES)
+        _weights(self, "shape_weights", SHAPES, at_least=4)
         _weights(self, "texture_weights", TEXTURES)
         if self.image_folder is not None and not isinstance(self.image_folder, str):
             _fail(self, "image_folder", "None or a folder path string", self.image_folder)
@@ -296,6 +333,6 @@ class SyntheticConfig:
         _number(self, "stereo_share", 0, 1)
         _number(self, "camera_share", 0, 1)
         for name, cls in (("background", MotionConfig), ("foreground", MotionConfig), ("camera", CameraConfig),
-                          ("photometric", PhotometricConfig)):
+                          ("stereo", StereoConfig), ("photometric", PhotometricConfig)):
             if not isinstance(getattr(self, name), cls):
                 _fail(self, name, f"a {cls.__name__}", getattr(self, name))

@@ -8,6 +8,7 @@ evaluation is deliberately not among them). Decoded images are cached per proces
 from __future__ import annotations
 
 import functools
+import hashlib
 from pathlib import Path
 
 import cv2
@@ -25,6 +26,9 @@ SKIMAGE_IMAGES = ("astronaut", "brick", "camera", "cat", "cell", "chelsea", "clo
 
 _MAX_SIDE = 1024
 
+#: One photograph in this many of a folder is held out of training (see :func:`library_split`).
+HELD_OUT_EVERY = 5
+
 
 @functools.lru_cache(maxsize=16)
 def list_images(folder: str) -> tuple[str, ...]:
@@ -40,9 +44,29 @@ def list_images(folder: str) -> tuple[str, ...]:
     return files
 
 
+@functools.lru_cache(maxsize=16)
+def library_split(files: tuple[str, ...], split: str) -> tuple[str, ...]:
+    """The ``"train"`` or ``"val"`` part of a photograph folder's files.
+
+    A file is held out (``"val"``) when the SHA-1 of its name (not its path) is 0 modulo
+    :data:`HELD_OUT_EVERY`, so the split of a photograph never depends on where the library lies
+    or on which other files it holds. Training textures come from ``"train"`` only; the held-out
+    photographs make the easy rigid validation split (:mod:`neuflow.data.rigid`).
+    """
+    if split not in ("train", "val"):
+        raise ValueError(f"split must be 'train' or 'val', got {split!r}")
+    held = tuple(f for f in files
+                 if int.from_bytes(hashlib.sha1(Path(f).name.encode()).digest()[:4], "big") % HELD_OUT_EVERY == 0)
+    return held if split == "val" else tuple(f for f in files if f not in held)
+
+
 def image_sources(folder: str | None, builtin: bool) -> tuple[str, ...]:
-    """The image keys of a configuration: files of ``folder`` and, if ``builtin``, the scikit-image samples."""
-    keys = list_images(folder) if folder is not None else ()
+    """The training image keys of a configuration: the ``"train"`` part of ``folder``'s files
+    (:func:`library_split`) and, if ``builtin``, the scikit-image samples."""
+    keys = library_split(list_images(folder), "train") if folder is not None else ()
+    if folder is not None and not keys:
+        raise MissingFileError(f"texture image folder {folder!r} holds no training images: all of its "
+                               f"{len(list_images(folder))} image(s) are in the held-out part (see library_split)")
     return keys + tuple(f"skimage:{name}" for name in SKIMAGE_IMAGES) if builtin else keys
 
 
@@ -58,6 +82,11 @@ def _read_skimage(name: str) -> np.ndarray:
     if img.ndim == 2:
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
     return np.ascontiguousarray(img[..., :3])
+
+
+def load_image(key: str) -> np.ndarray:
+    """Image ``key`` (a path or ``"skimage:<name>"``) as uint8 RGB ``[h, w, 3]``, long side at most 1024."""
+    return _load(key)
 
 
 @functools.lru_cache(maxsize=48)

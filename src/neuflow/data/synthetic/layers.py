@@ -9,7 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .config import SHAPES, CameraConfig, MotionConfig, PhotometricConfig
+from .config import SHAPES, CameraConfig, MotionConfig, PhotometricConfig, StereoConfig
 from .textures import NOISE_BANK_STD, gaussian_noise_u8, pyramid_noise
 
 
@@ -23,8 +23,9 @@ def shape_mask(rng: np.random.Generator, kind: str, radius: float) -> np.ndarray
 
     The shape is centred in a square patch of side ``S = 2 * ceil(radius) + 5`` and fits in a
     circle of the given radius. Polygons are star-shaped with 3..9 vertices, blobs have a smooth
-    random boundary (a few Fourier harmonics of the radius), bars are long thin rectangles; a
-    shape sometimes has a hole.
+    random boundary (a few Fourier harmonics of the radius), bars are long thin rectangles, spokes
+    are 3..14 thin lines (1-3 px) from a hub, often inside a rim, like a wheel or a fence; a shape
+    sometimes has a hole.
     """
     if kind not in SHAPES:
         raise ValueError(f"unknown shape {kind!r}")
@@ -32,6 +33,20 @@ def shape_mask(rng: np.random.Generator, kind: str, radius: float) -> np.ndarray
     c = (side - 1) / 2
     mask = np.zeros((side, side), np.uint8)
     shift = 4  # sub-pixel vertex precision for cv2 drawing
+    if kind == "spokes":
+        n = int(rng.integers(3, 15))
+        ang = rng.uniform(0, 2 * np.pi) + np.linspace(0, 2 * np.pi, n, endpoint=False) + rng.normal(0, 0.05, n)
+        ends = np.stack([c + radius * np.cos(ang), c + radius * np.sin(ang)], -1)
+        for end in ends:
+            start = (c + rng.uniform(0, 0.15) * radius * np.cos(rng.uniform(0, 2 * np.pi)),) * 2
+            cv2.line(mask, tuple(np.round(np.array(start) * (1 << shift)).astype(int)),
+                     tuple(np.round(end * (1 << shift)).astype(int)), 255, int(rng.integers(1, 4)), cv2.LINE_AA, shift)
+        cv2.circle(mask, (round(c * (1 << shift)),) * 2, round(radius * rng.uniform(0.05, 0.2) * (1 << shift)),
+                   255, -1, cv2.LINE_AA, shift)
+        if rng.random() < 0.6:
+            cv2.circle(mask, (round(c * (1 << shift)),) * 2, round((radius - 2) * (1 << shift)), 255,
+                       int(rng.integers(1, max(2, int(radius * 0.12)) + 1)), cv2.LINE_AA, shift)
+        return mask
     if kind == "ellipse":
         axes = (radius, radius * rng.uniform(0.3, 1.0))
         box = ((c, c), (2 * axes[0], 2 * axes[1]), float(rng.uniform(0, 180)))
@@ -93,20 +108,31 @@ def sample_motion(rng: np.random.Generator, cfg: MotionConfig, centre: tuple[flo
 
 
 def stereo_motions(rng: np.random.Generator, bins: tuple[tuple[float, float, float], ...], n: int,
-                   image_size: tuple[int, int]) -> list[np.ndarray]:
+                   image_size: tuple[int, int], cfg: StereoConfig = StereoConfig()) -> list[np.ndarray]:
     """``n`` horizontal-only motions like a rectified stereo pair, back (smallest shift) to front.
 
     All layers shift in one direction (flow ``u = -disparity`` or ``+disparity``); each has a
-    slant of up to 10% of its disparity across the image, and ``v = 0`` everywhere.
+    slant of up to 10% of its disparity across the image (a ground-plane background slants far
+    more, see :class:`StereoConfig`), and ``v = 0`` everywhere. The disparities come from ``bins``
+    (sorted) or from ``cfg``'s ranges.
     """
     h, w = image_size
-    disparity = np.sort(sample_magnitudes(rng, bins, n))
+    if cfg.background is None:
+        disparity = np.sort(sample_magnitudes(rng, bins, n))
+    else:
+        back = rng.uniform(*cfg.background)
+        disparity = np.minimum(np.append(back, back + np.sort(rng.uniform(*cfg.nearer, n - 1))), cfg.max_disparity)
     sign = -1.0 if rng.random() < 0.5 else 1.0
+    ground = cfg.ground_share > 0 and rng.random() < cfg.ground_share
     motions = []
-    for d in disparity:
+    for i, d in enumerate(disparity):
         m = np.eye(3)
         gx, gy = rng.uniform(-0.1, 0.1, 2) * d / np.array([w, h])
-        m[0, :] = [1 + sign * gx, sign * gy, sign * (d - gx * w / 2 - gy * h / 2)]
+        if ground and i == 0:  # disparity from top * d at row 0 to d at the bottom row
+            gx, gy = 0.0, (1.0 - rng.uniform(0.15, 0.7)) * d / max(h - 1, 1)
+            m[0, :] = [1.0, sign * gy, sign * (d - gy * (h - 1))]
+        else:
+            m[0, :] = [1 + sign * gx, sign * gy, sign * (d - gx * w / 2 - gy * h / 2)]
         motions.append(m)
     return motions
 

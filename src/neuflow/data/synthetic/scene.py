@@ -34,7 +34,7 @@ from torch.utils.data import Dataset
 
 from ...errors import InputError
 from .config import (DEFAULT_BACKGROUND_MOTION, DEFAULT_DISPLACEMENT_BINS, SHAPES, CameraConfig, MotionConfig,
-                     PhotometricConfig, SyntheticConfig)
+                     PhotometricConfig, StereoConfig, SyntheticConfig)
 from .layers import (camera_motions, photometric, sample_magnitudes, sample_motion, shape_mask, stereo_motions,
                      translation)
 from .render import Layer, occlusion_mask, render
@@ -42,7 +42,7 @@ from .images import image_sources, image_texture
 from .textures import TEXTURES, procedural_texture
 
 __all__ = ["DEFAULT_BACKGROUND_MOTION", "DEFAULT_DISPLACEMENT_BINS", "CameraConfig", "MotionConfig", "PhotometricConfig",
-           "SyntheticConfig", "SyntheticFlowDataset", "generate_pair", "SPLITS"]
+           "StereoConfig", "SyntheticConfig", "SyntheticFlowDataset", "generate_pair", "SPLITS"]
 
 #: Dataset splits. Their seed streams never overlap: for every base seed, ``"val"`` samples are
 #: drawn from ``SeedSequence(seed, spawn_key=(1, index))`` and ``"train"`` samples from
@@ -107,7 +107,7 @@ def build_scene(rng: np.random.Generator, size: tuple[int, int], cfg: SyntheticC
     stereo = rng.random() < cfg.stereo_share
     camera = not stereo and cfg.camera_share > 0 and rng.random() < cfg.camera_share
     if stereo:
-        motions = stereo_motions(rng, cfg.background.displacement_bins, n_fg + 1, size)
+        motions = stereo_motions(rng, cfg.background.displacement_bins, n_fg + 1, size, cfg.stereo)
     elif camera:
         magnitude = float(sample_magnitudes(rng, cfg.background.displacement_bins, 1)[0])
         motions = camera_motions(rng, cfg.camera, magnitude, n_fg + 1, size)
@@ -121,6 +121,7 @@ def build_scene(rng: np.random.Generator, size: tuple[int, int], cfg: SyntheticC
         rgba = cv2.GaussianBlur(rgba, (0, 0), rng.uniform(0.5, 2.5))
     layers = [Layer(rgba, pose0, motions[0])]
     shape_p = np.asarray(cfg.shape_weights, np.float64)
+    shape_p = np.pad(shape_p, (0, len(SHAPES) - len(shape_p)))
     lo, hi = np.log(np.array(cfg.object_size) * min(h, w))
     magnitudes = sample_magnitudes(rng, cfg.foreground.displacement_bins, n_fg)
     for i in range(1, n_fg + 1):

@@ -1,0 +1,115 @@
+"""Training recipe pieces: precision auto, the weight average, fp32 attention under autocast, selection."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import warnings
+from pathlib import Path
+
+import pytest
+import torch
+
+from neuflow.errors import InputError
+from neuflow.models.attention import attention
+from neuflow.models.matching import global_correlation_softmax
+from neuflow.train import fit, load_config
+from neuflow.train.export import export_weights
+from neuflow.train.fit import WeightAverage, resolve_train_precision
+from neuflow.train.state import load_training_checkpoint
+from neuflow.train.validate import selection_score
+from neuflow import neuflow_test
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["model.variant=neuflow_test", "data.crop=[32,48]", "data.batch_size=2", "data.num_workers=0",
+        "data.length=2", "val.sets=[synthetic]", "val.synthetic_count=2", "val.synthetic_size=[32,48]",
+        "val.best=synthetic/epe", "log.every=1", "log.progress=false", "log.tensorboard=false", "threads=1",
+        "schedule.kind=constant", "precision=fp32"]
+
+
+def tiny(tmp_path: Path, *extra: str, name: str = "run"):
+    return load_config(ROOT / "configs" / "synthetic.yaml", [*TINY, f"out_dir={tmp_path / name}", *extra])
+
+
+@pytest.mark.parametrize("native, expected", [(True, "bf16"), (False, "fp32")])
+def test_auto_precision_follows_the_cpu(monkeypatch, native, expected):
+    fit_mod = importlib.import_module("neuflow.train.fit")  # the package re-exports the function as fit
+
+    monkeypatch.setattr(fit_mod, "cpu_has_native_bf16", lambda: native)
+    assert resolve_train_precision("auto", torch.device("cpu")) == expected
+    assert resolve_train_precision("fp32", torch.device("cpu")) == "fp32"
+
+
+def test_bf16_on_an_emulating_cpu_warns_once_with_the_reason(monkeypatch):
+    fit_mod = importlib.import_module("neuflow.train.fit")  # the package re-exports the function as fit
+
+    monkeypatch.setattr(fit_mod, "cpu_has_native_bf16", lambda: False)
+    with pytest.warns(UserWarning, match=r"no native bfloat16 .* emulated .* use precision: auto or fp32"):
+        assert resolve_train_precision("bf16", torch.device("cpu")) == "bf16"
+    monkeypatch.setattr(fit_mod, "cpu_has_native_bf16", lambda: True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        resolve_train_precision("bf16", torch.device("cpu"))
+
+
+def test_the_log_records_cpu_and_precision(tmp_path):
+    fit(tiny(tmp_path, "max_steps=1", "val.every=1000", "precision=auto"))
+    start = json.loads((tmp_path / "run/log.jsonl").read_text().splitlines()[0])
+    assert start["precision"] in ("bf16", "fp32") and start["cpu"] and isinstance(start["cpu_native_bf16"], bool)
+
+
+def test_weight_average_is_the_exponential_average_of_the_states():
+    torch.manual_seed(0)
+    model = neuflow_test()
+    first = {k: v.clone() for k, v in model.state_dict().items()}
+    average = WeightAverage(model, decay=0.75)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(1.0)
+    average.update()
+    name = next(n for n, _ in model.named_parameters())
+    assert torch.allclose(average.state[name], first[name] + 0.25)  # 0.75 * old + 0.25 * (old + 1)
+    averaged = average.averaged_model()
+    assert not averaged.training and torch.allclose(averaged.state_dict()[name], first[name] + 0.25)
+
+
+def test_ema_run_validates_checkpoints_and_exports_the_average(tmp_path):
+    result = fit(tiny(tmp_path, "max_steps=4", "val.every=2", "checkpoint_every=2", "optim.lr=1e-2",
+                      "optim.ema_decay=0.5"))
+    ckpt = load_training_checkpoint(result.checkpoint)
+    assert set(ckpt["ema"]) == set(ckpt["model"])
+    name = next(k for k, v in ckpt["model"].items() if v.is_floating_point() and v.numel() > 10)
+    assert not torch.equal(ckpt["ema"][name], ckpt["model"][name])  # lr 1e-2: the average lags behind
+    meta = export_weights(result.checkpoint, tmp_path / "w.pt", card=tmp_path / "w.md")
+    exported = torch.load(tmp_path / "w.pt", weights_only=True)["model"]
+    assert torch.equal(exported[name], ckpt["ema"][name].to(exported[name].dtype))
+    assert meta["weights"] == "exponential moving average"
+    assert "| weights | exponential moving average |" in (tmp_path / "w.md").read_text()
+    resumed = fit(tiny(tmp_path, "max_steps=6", "val.every=2", "checkpoint_every=2", "optim.lr=1e-2",
+                       "optim.ema_decay=0.5"), resume="auto")
+    assert resumed.start_step == 4 and resumed.step == 6
+
+
+def test_recipe_config_checks():
+    with pytest.raises(InputError, match=r"optim\.ema_decay must be in \[0, 1\) .* got 1\.0"):
+        load_config(None, ["optim.ema_decay=1.0"])
+    with pytest.raises(InputError, match=r"val\.best 'select/score' averages val\.select_sets .* rigid of select_sets"):
+        load_config(None, ["val.best=select/score", "val.sets=[synthetic_default,stereo]"])
+    cfg = load_config(None, ["val.best=select/score", "val.sets=[synthetic_default,stereo,rigid]"])
+    assert cfg.val.select_sets == ("synthetic_default", "stereo", "rigid")
+
+
+def test_selection_score_counts_epe_and_the_share_over_1px():
+    metrics = {"a/epe": 1.0, "a/outlier_1px": 50.0, "b/epe": 3.0, "b/outlier_1px": 10.0}
+    assert selection_score(metrics, ("a", "b")) == pytest.approx(((1.0 + 0.5) + (3.0 + 0.1)) / 2)
+
+
+def test_matching_and_flow_attention_stay_float32_under_autocast():
+    torch.manual_seed(0)
+    f0, f1 = torch.randn(1, 32, 6, 8), torch.randn(1, 32, 6, 8)
+    ref = global_correlation_softmax(f0, f1)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = global_correlation_softmax(f0, f1)
+        low = attention(*(torch.randn(1, 10, 16, dtype=torch.bfloat16) for _ in range(3)))
+    assert out.dtype == torch.float32 and torch.allclose(out, ref, atol=1e-5)  # bf16 would be ~1e-2 off
+    assert low.dtype == torch.bfloat16  # bf16 inputs (cross-attention under autocast) stay bf16
