@@ -46,6 +46,7 @@ from neuflow.data.synthetic import SyntheticFlowDataset
 from neuflow.errors import MissingFileError
 from neuflow.io import write_image
 from neuflow.metrics import MetricAccumulator
+from neuflow.precision import cpu_name
 from neuflow.viz import demo_figure
 
 Pair = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # img0, img1, flow, valid
@@ -192,7 +193,7 @@ def main() -> None:
     cv2.setNumThreads(args.threads)
     model = neuflow.load_model(args.weights)
     env = {"weights": args.weights or "default", "weights_name": model.weights_name, "threads": args.threads,
-           "precision": args.precision, "cpu": _cpu(), "torch": torch.__version__, "opencv": cv2.__version__}
+           "precision": args.precision, "cpu": cpu_name(), "torch": torch.__version__, "opencv": cv2.__version__}
     if args.grid:
         splits, notes = load_splits(args, motorcycle=False)
         rows = tune(model, splits, json.loads(Path(args.grid).read_text()), args.precision)
@@ -227,14 +228,6 @@ def main() -> None:
         title = (f"Motorcycle 741x500, {env['weights']} weights: EPE network {epe['network']:.2f} px, "
                  f"refined {epe['+ refinement']:.2f} px")
         write_image(args.figure, demo_figure(img0, img1, net, gt_flow=gt_shown, refined_flow=refined, title=title))
-
-
-def _cpu() -> str:
-    try:
-        with open("/proc/cpuinfo") as fh:
-            return next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), "unknown CPU")
-    except OSError:
-        return "unknown CPU"
 
 
 if __name__ == "__main__":

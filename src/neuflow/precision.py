@@ -46,6 +46,18 @@ def _cpu_flags() -> set[str] | None:
         return None
 
 
+def cpu_name() -> str:
+    """This CPU's model name from ``/proc/cpuinfo`` (``platform.processor()`` where there is none)."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as fh:
+            return next((line.split(":", 1)[1].strip() for line in fh if line.startswith("model name")),
+                        platform.processor() or "unknown")
+    except OSError:
+        return platform.processor() or "unknown"
+
+
 def cpu_features() -> str:
     """This CPU's flags among :data:`ISA_FLAGS`, and a oneDNN ISA cap if one is set, e.g.
     ``"avx2 avx512f avx512_bf16 amx_bf16 (ONEDNN_MAX_CPU_ISA=AVX2)"``."""

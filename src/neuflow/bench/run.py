@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
 import platform
 import statistics
@@ -16,7 +15,7 @@ from ..errors import InputError, MissingDependencyError, NeuFlowError
 from ..evaluate import evaluate
 from ..models import NeuFlow
 from ..options import COMPUTE_PRECISIONS
-from ..precision import cpu_features, cpu_has_native_bf16, warn_if_emulated_bf16
+from ..precision import cpu_features, cpu_has_native_bf16, cpu_name, warn_if_emulated_bf16
 from ..variational import resolve_refine
 from .memory import MemoryMeter, max_batch_in_budget
 from .records import BenchConfig, BenchRecord, BenchReport, Job, matmul_size
@@ -119,11 +118,8 @@ def _load_average() -> float | None:
 
 
 def _environment(config: BenchConfig, device: torch.device, random_weights: bool) -> dict[str, Any]:
-    cpu = platform.processor()
-    with contextlib.suppress(OSError), open("/proc/cpuinfo") as fh:
-        cpu = next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), cpu)
     env = {"torch": torch.__version__, "opencv": cv2.__version__, "python": platform.python_version(),
-           "cpu": cpu, "cpu_flags": cpu_features(), "cpu_native_bf16": cpu_has_native_bf16(),
+           "cpu": cpu_name(), "cpu_flags": cpu_features(), "cpu_native_bf16": cpu_has_native_bf16(),
            "cores": os.cpu_count(), "threads": config.threads or torch.get_num_threads(),
            "device": str(device), "random_weights": random_weights, "warmup": config.warmup,
            "repeats": config.repeats, "timing": "interleaved", "memory_budget_gb": config.budget_gb}

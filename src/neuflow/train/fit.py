@@ -6,7 +6,6 @@ import contextlib
 import copy
 import math
 import os
-import platform
 import signal
 import time
 import warnings
@@ -22,7 +21,7 @@ from torch.nn.parallel import DistributedDataParallel
 from ..checkpoint import load_state_dict_checked, read_checkpoint
 from ..errors import InputError, TrainingError
 from ..models import NeuFlow, build_variant
-from ..precision import autocast, cpu_has_native_bf16
+from ..precision import autocast, cpu_has_native_bf16, cpu_name
 from . import distributed as dist_utils
 from .config import TrainConfig, config_to_dict, save_config
 from .data import build_loader, build_train_dataset, build_val_sets, next_batch
@@ -117,14 +116,6 @@ def resolve_train_precision(precision: str, device: torch.device) -> str:
         warnings.warn("precision bf16: this CPU has no native bfloat16 (no AMX or AVX512-BF16), so bf16 is emulated "
                       "and a training step is 20-30x slower than fp32; use precision: auto or fp32", stacklevel=2)
     return precision
-
-
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as fh:
-            return next((line.split(":", 1)[1].strip() for line in fh if line.startswith("model name")), "unknown")
-    except OSError:
-        return platform.processor() or "unknown"
 
 
 class WeightAverage:
@@ -313,7 +304,7 @@ def _fit(cfg: TrainConfig, info: dist_utils.DistInfo, resume: str | os.PathLike 
         logger.row("start", step, {"resumed_from": str(ckpt_path) if ckpt_path else None,
                                    "world_size": info.world_size, "device": str(info.device),
                                    "threads": torch.get_num_threads(), "precision": precision,
-                                   "cpu": _cpu_name(), "cpu_native_bf16": cpu_has_native_bf16(),
+                                   "cpu": cpu_name(), "cpu_native_bf16": cpu_has_native_bf16(),
                                    "config": config_to_dict(cfg)})
 
     def checkpoint(path: Path) -> None:
