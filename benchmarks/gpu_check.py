@@ -76,7 +76,7 @@ def part_environment(_: argparse.Namespace) -> dict:
 
 def load_model():
     import neuflow
-    from neuflow.checkpoint import default_weights_path
+    from neuflow.pretrained import default_weights_path
 
     return neuflow.load_model(None) if default_weights_path() is not None else neuflow.neuflow_v1().eval()
 

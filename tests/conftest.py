@@ -14,7 +14,7 @@ def _threads():
 def model():
     """The tiny NeuFlow variant (same code, small widths), seeded, in eval mode."""
     torch.manual_seed(0)
-    return neuflow.neuflow_test().eval()
+    return neuflow.models.neuflow_test().eval()
 
 
 @pytest.fixture

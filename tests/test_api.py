@@ -48,7 +48,7 @@ def test_estimate_flow_shape_and_input_kinds(model, frames):
 
 def test_train_mode_model_is_run_in_eval_and_restored(frames):
     torch.manual_seed(0)
-    m = neuflow.neuflow_test().train()
+    m = neuflow.models.neuflow_test().train()
     flow = estimate_flow(frames[0], frames[1], model=m, precision="fp32")
     assert m.training
     np.testing.assert_allclose(flow, estimate_flow(frames[0], frames[1], model=m.eval(), precision="fp32"), atol=1e-5)
@@ -94,6 +94,21 @@ def test_s8_output_is_the_bilinear_one_eighth_flow(model, frames):
     assert flow.shape == (64, 96, 2)
     np.testing.assert_allclose(flow, expected[0].permute(1, 2, 0).numpy(), atol=1e-4)
     assert not np.allclose(flow, full[0].permute(1, 2, 0).numpy(), atol=1e-2)  # not the convex upsampling
+
+
+def test_s8_output_of_a_padded_size_uses_the_models_upsampling_and_crop(model):
+    """72x100 with kitti padding: padded to 80x112 (8 rows at the bottom, 6 columns each side); the 1/8 flow is
+    upsampled bilinearly x8 and cropped back by the same rule, as the network's own train-mode output."""
+    rng = np.random.default_rng(3)
+    img0 = rng.integers(0, 255, (72, 100, 3), dtype=np.uint8)
+    img1 = np.roll(img0, 2, axis=1)
+    flow = estimate_flow(img0, img1, model=model, precision="fp32", output="s8", padding="kitti", refine="none")
+    x = [torch.from_numpy(f).permute(2, 0, 1).unsqueeze(0).float() for f in (img0, img1)]
+    with torch.inference_mode():
+        s8 = model(*x, output="s8", padding="kitti")[0]
+    assert s8.shape == (1, 2, 10, 14)
+    up = 8 * torch.nn.functional.interpolate(s8, scale_factor=8.0, mode="bilinear", align_corners=True)
+    np.testing.assert_allclose(flow, up[0, :, 0:72, 6:106].permute(1, 2, 0).numpy(), atol=1e-4)
 
 
 @pytest.mark.parametrize("kw", [dict(), dict(output="s8"), dict(max_side=48), dict(padding="kitti")],

@@ -22,10 +22,10 @@ LAYERS: dict[str, int] = {
     "neuflow._fileio": 0, "neuflow._memory": 0, "neuflow._limits": 0, "neuflow._layout": 0,
     "neuflow._bounded": 0, "neuflow._imageheader": 0, "neuflow._download": 0, "neuflow._torchfile": 0,
     "neuflow._threads": 0,
-    "neuflow.configs": 0, "neuflow.precision": 0,
+    "neuflow._yaml_dataclass": 0, "neuflow.precision": 0,
     # 1 core: file formats, metrics, pictures, the network, weights
     "neuflow.io": 1, "neuflow.metrics": 1, "neuflow.viz": 1, "neuflow.models": 1, "neuflow.checkpoint": 1,
-    "neuflow.pretrained": 1, "neuflow.video": 1, "neuflow.variational": 1,
+    "neuflow.pretrained": 1, "neuflow.builders": 1, "neuflow.video": 1, "neuflow.variational": 1,
     # 2 data: datasets, transforms, the synthetic generator, the dataset registry
     "neuflow.data": 2,
     # 3 backends: the FlowBackend interface and its torch / OpenVINO / ONNX Runtime implementations
@@ -144,6 +144,26 @@ def test_module_is_at_most_500_lines(name):
 
 
 def test_the_checker_sees_function_level_and_relative_imports():
-    assert "neuflow.checkpoint" in GRAPH["neuflow.demo"]  # from . import checkpoint
+    assert "neuflow.builders" in GRAPH["neuflow.demo"]  # from . import builders, pretrained
     assert "neuflow.backends.openvino" in GRAPH["neuflow.backends"]  # inside a function
     assert "neuflow.api" not in GRAPH["neuflow.backends.onnx"]
+
+
+# ----------------------------------------------------------------------------- the public API
+def test_the_front_door_lists_the_public_names_and_no_test_fixtures():
+    import inspect
+
+    import neuflow
+    from neuflow import errors
+
+    public = set(neuflow.__all__)
+    assert not public & {"neuflow_test", "Padding", "FrameFeatures"}  # test fixtures and internals: neuflow.models
+    for name in ("neuflow_test", "Padding", "FrameFeatures"):
+        assert hasattr(neuflow.models, name)
+        with pytest.raises(AttributeError, match=f"module 'neuflow' has no attribute '{name}'"):
+            getattr(neuflow, name)
+    error_types = {n for n, v in vars(errors).items() if inspect.isclass(v) and issubclass(v, errors.NeuFlowError)}
+    assert error_types <= public  # docs/architecture.md: every error is importable from neuflow
+    assert {"neuflow_v1", "get_model", "list_models", "list_weights", "load_model", "NeuFlowWeights"} <= public
+    for name in sorted(public - {"__version__"}):
+        assert getattr(neuflow, name) is not None, name

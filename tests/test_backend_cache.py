@@ -1,4 +1,5 @@
-"""The API's model cache (neuflow.backends.cache) and the default single-pair backend (switching)."""
+"""The API's cache of weights loaded by name or path (neuflow.backends.cache), and what it does not keep:
+a caller's model."""
 
 import os
 import threading
@@ -10,7 +11,7 @@ import torch
 import neuflow
 import neuflow.checkpoint
 import neuflow.precision
-from neuflow.backends import FunctionBackend, SwitchingBackend, TorchBackend, open_backend
+from neuflow.backends import TorchBackend, open_backend
 from neuflow.backends import cache as backend_cache
 from neuflow.checkpoint import save_weights
 from neuflow.errors import InputError
@@ -32,12 +33,12 @@ def weights(tmp_path, model):
 @pytest.fixture
 def count_loads(monkeypatch):
     calls = []
-    real = neuflow.checkpoint.load_model
+    real = neuflow.builders.load_model
 
     def counting(*args, **kwargs):
         calls.append(args)
         return real(*args, **kwargs)
-    monkeypatch.setattr(neuflow.checkpoint, "load_model", counting)
+    monkeypatch.setattr(neuflow.builders, "load_model", counting)
     return calls
 
 
@@ -104,8 +105,10 @@ def test_two_threads_share_one_load(weights, count_loads):
         np.testing.assert_array_equal(flow, expected)
 
 
-def test_passed_model_copy_is_cached_and_follows_changes(monkeypatch):
-    model = neuflow.neuflow_test().train()
+def test_a_passed_model_is_not_cached_and_never_changed(monkeypatch):
+    """A caller's model runs through a TorchBackend built for each call: nothing of it is kept, an in-place
+    change of its weights (an optimiser step) is seen by the next call, and the model itself is not changed."""
+    model = neuflow.models.neuflow_test().train()
     before = {k: v.clone() for k, v in model.state_dict().items()}
     prepares = []
     real = neuflow.precision.prepare_for_inference
@@ -115,68 +118,48 @@ def test_passed_model_copy_is_cached_and_follows_changes(monkeypatch):
     first = neuflow.estimate_flow(img0, img1, model=model, device="cpu", precision="bf16", backend="torch")
     again = neuflow.estimate_flow(img0, img1, model=model, device="cpu", precision="bf16", backend="torch")
     np.testing.assert_array_equal(first, again)
-    assert len(prepares) == 1  # the bf16 copy is made once
+    assert len(prepares) == 2 and backend_cache.cache_size() == 0  # a bf16 copy per call, none kept
     assert model.training  # the caller's model is never switched or changed
     for k, v in model.state_dict().items():
         assert torch.equal(v, before[k]), k
-    # an in-place change of the weights (an optimiser step) is seen: the copy is made again
     with torch.no_grad():
         for p in model.parameters():
             p.mul_(0.5)
     changed = neuflow.estimate_flow(img0, img1, model=model, device="cpu", precision="bf16", backend="torch")
-    neuflow.clear_backend_cache()
-    uncached = neuflow.estimate_flow(img0, img1, model=model, device="cpu", precision="bf16", backend="torch")
-    assert len(prepares) == 3
-    np.testing.assert_array_equal(changed, uncached)
-    # a train-mode model in fp32 runs as a cached eval-mode copy, the same flow as an eval-mode model
+    assert np.abs(changed - first).max() > 1e-3
+    # fp32 on the CPU: the model itself runs (no copy), in eval mode (a train-mode model as an eval-mode copy)
+    prepares.clear()
     fp32 = neuflow.estimate_flow(img0, img1, model=model, device="cpu", precision="fp32", backend="torch")
     eval_flow = neuflow.estimate_flow(img0, img1, model=model.eval(), device="cpu", precision="fp32", backend="torch")
     np.testing.assert_allclose(fp32, eval_flow, atol=1e-5)
+    assert not prepares
 
 
-def test_entries_go_with_their_model():
+def test_a_ready_backend_is_the_loop_of_a_passed_model(model):
+    """open_backend(model) once: the cast copy is made once and estimate_flow runs it as built."""
+    backend = open_backend(model, backend="torch", device="cpu", precision="bf16")
+    assert backend.network is not model and next(backend.network.parameters()).dtype == torch.bfloat16
     img0, img1 = _frames()
-    model = neuflow.neuflow_test().eval()
-    neuflow.estimate_flow(img0, img1, model=model, device="cpu", precision="bf16", backend="torch")
-    assert backend_cache.cache_size() == 1
-    del model
-    import gc
-
-    gc.collect()
-    assert backend_cache.cache_size() == 0
+    np.testing.assert_array_equal(neuflow.estimate_flow(img0, img1, model=backend),
+                                  neuflow.estimate_flow(img0, img1, model=model, device="cpu", precision="bf16",
+                                                        backend="torch"))
+    with pytest.raises(InputError, match="precision='fp32' needs a PyTorch model; the given torch model runs in bf16"):
+        neuflow.estimate_flow(img0, img1, model=backend, precision="fp32")
 
 
-def test_switching_backend_moves_to_the_compiled_backend(model):
-    calls = []
+def test_estimate_flow_and_flow_stream_share_the_default_backend(weights, count_loads):
+    """Both default to backend="auto", PyTorch here (no OpenVINO switch behind the caller's back), and share one
+    cached entry for the same weights."""
+    import inspect
 
-    def other(img0, img1):
-        calls.append(tuple(img0.shape))
-        return torch.zeros(img0.shape[0], 2, *img0.shape[-2:])
-    built = []
-    switching = SwitchingBackend(TorchBackend(model, device="cpu", precision="fp32"),
-                                 lambda: built.append(1) or FunctionBackend(other), switch_after=3)
-    x = torch.rand(1, 3, 64, 96) * 255
-    with torch.inference_mode():
-        for _ in range(2):
-            assert switching.pair(x, x)[-1].abs().sum() > 0  # PyTorch for the first calls of a size
-        assert not calls and not built
-        switching.pair(x, x)  # the third call of the size runs the other backend, from then on
-        switching.pair(x, x)
-        assert calls == [(1, 3, 64, 96)] * 2 and built == [1]
-        y = torch.rand(1, 3, 64, 128) * 255
-        switching.pair(y, y)  # another size starts counting again
-        assert len(calls) == 2
-        assert switching.warm_up((1, 3, 64, 128))
-        switching.pair(y, y)
-        assert calls[-1] == (1, 3, 64, 128)
-
-
-def test_switching_backend_stays_on_torch_when_its_model_is_gone(model):
-    switching = SwitchingBackend(TorchBackend(model, device="cpu", precision="fp32"), lambda: None, switch_after=1)
-    x = torch.rand(1, 3, 64, 96) * 255
-    with torch.inference_mode():
-        flow = switching.pair(x, x)[-1]
-    assert flow.shape == (1, 2, 64, 96) and not switching.warm_up((1, 3, 64, 96))
+    assert (inspect.signature(neuflow.estimate_flow).parameters["backend"].default
+            == inspect.signature(neuflow.FlowStream).parameters["backend"].default == "auto")
+    img0, img1 = _frames()
+    pair = neuflow.estimate_flow(img0, img1, weights=weights, device="cpu", precision="fp32")
+    stream = neuflow.FlowStream(weights=weights, device="cpu", precision="fp32")
+    assert stream._runner.backend.name == "torch" and len(count_loads) == 1
+    stream.push(img0)
+    np.testing.assert_allclose(stream.push(img1), pair, atol=1e-4)
 
 
 def test_int8_needs_openvino_on_the_cpu(model):
@@ -184,18 +167,36 @@ def test_int8_needs_openvino_on_the_cpu(model):
     with pytest.raises(InputError, match="precision 'int8' runs on the OpenVINO backend on the CPU; got backend "
                                          "'torch'"):
         neuflow.estimate_flow(img0, img1, model=model, device="cpu", precision="int8", backend="torch")
-    with pytest.raises(InputError, match="precision 'int8' runs on the OpenVINO backend"):
-        TorchBackend(model, device="cpu", precision="int8")
+    with pytest.raises(InputError, match="precision 'int8' runs on the OpenVINO backend on the CPU; got backend "
+                                         "'auto' on 'meta'"):
+        open_backend(model, device="meta", precision="int8")
+
+
+def test_open_backend_resolves_once_and_hands_on_concrete_values(model, monkeypatch):
+    """The one resolve step: the constructor gets a concrete device, precision and cast, and checks nothing."""
+    from neuflow.backends import select
+
+    got = []
+    monkeypatch.setattr(select, "TorchBackend", lambda m, **kw: got.append(kw) or TorchBackend(m, **kw))
+    open_backend(model, backend="auto", precision="auto")
+    open_backend(model, backend="torch", precision="fp32", cast="autocast")
+    expected = "bf16" if neuflow.precision.cpu_has_native_bf16() else "fp32"
+    assert got == [dict(device=torch.device("cpu"), precision=expected, cast="weights"),
+                   dict(device=torch.device("cpu"), precision="fp32", cast="autocast")]
+    with pytest.raises(InputError, match="cast must be 'weights' or 'autocast', got 'half'"):
+        open_backend(model, backend="torch", cast="half")
+    with pytest.raises(InputError, match="backend 'onnxruntime' needs an ONNX file"):
+        open_backend(model, backend="onnxruntime")
 
 
 @pytest.fixture
 def openvino_calls(monkeypatch):
     """Counts of OpenVINO graph conversions and pair calls."""
     pytest.importorskip("openvino")
-    from neuflow.backends.openvino import OpenVinoFlowModel
+    from neuflow.backends.openvino import OpenVinoBackend
 
     calls = {"convert": 0, "pair": 0}
-    convert, pair = OpenVinoFlowModel._convert, OpenVinoFlowModel.pair
+    convert, pair = OpenVinoBackend._convert, OpenVinoBackend.pair
 
     def counting_convert(self, *args, **kwargs):
         calls["convert"] += 1
@@ -204,51 +205,33 @@ def openvino_calls(monkeypatch):
     def counting_pair(self, *args, **kwargs):
         calls["pair"] += 1
         return pair(self, *args, **kwargs)
-    monkeypatch.setattr(OpenVinoFlowModel, "_convert", counting_convert)
-    monkeypatch.setattr(OpenVinoFlowModel, "pair", counting_pair)
+    monkeypatch.setattr(OpenVinoBackend, "_convert", counting_convert)
+    monkeypatch.setattr(OpenVinoBackend, "pair", counting_pair)
     return calls
 
 
-def test_warm_up_compiles_once_for_a_passed_model(emulated_bf16, openvino_calls):
-    """On a CPU without bf16 a caller's eval-mode model runs as is in fp32; its warmed-up graph is kept."""
-    model = neuflow.neuflow_test().eval()
-    assert neuflow.warm_up(64, 96, model=model, device="cpu") == "openvino"
+def test_warm_up_pins_a_size_of_loaded_weights(weights, openvino_calls):
+    """warm_up compiles a size of the weights estimate_flow loads by path; the next calls run that graph."""
+    assert neuflow.warm_up(64, 96, weights=weights, device="cpu", precision="fp32", backend="openvino") == "openvino"
     assert openvino_calls == {"convert": 1, "pair": 1} and backend_cache.cache_size() == 1
     img0, img1 = _frames()
-    flow = neuflow.estimate_flow(img0, img1, model=model, device="cpu")
+    flow = neuflow.estimate_flow(img0, img1, weights=weights, device="cpu", precision="fp32", backend="openvino")
     assert openvino_calls == {"convert": 1, "pair": 2}  # the warmed-up graph ran: nothing compiled again
-    on_torch = neuflow.estimate_flow(img0, img1, model=model, device="cpu", backend="torch")
+    on_torch = neuflow.estimate_flow(img0, img1, weights=weights, device="cpu", precision="fp32", backend="torch")
     np.testing.assert_allclose(flow, on_torch, atol=1e-3)  # OpenVINO fp32 against PyTorch fp32
-    del model
-    import gc
-
-    gc.collect()
-    assert backend_cache.cache_size() == 0  # the entry went with its model: the cache held it weakly
 
 
-def test_switch_after_50_calls_for_a_passed_model(emulated_bf16, openvino_calls, model):
+def test_default_backend_never_switches_to_openvino(openvino_calls, model):
+    """backend="auto" stays on PyTorch, however often a size is called: a loop's flows do not drift."""
     img0, img1 = _frames()
-    for _ in range(SwitchingBackend(TorchBackend(model), lambda: None).switch_after - 1):
-        neuflow.estimate_flow(img0, img1, model=model, device="cpu")
-    assert openvino_calls == {"convert": 0, "pair": 0} and backend_cache.cache_size() == 1
-    neuflow.estimate_flow(img0, img1, model=model, device="cpu")  # the 50th call compiles and runs OpenVINO
-    neuflow.estimate_flow(img0, img1, model=model, device="cpu")
-    assert openvino_calls == {"convert": 1, "pair": 2}
+    flows = [neuflow.estimate_flow(img0, img1, model=model, device="cpu", precision="fp32") for _ in range(60)]
+    assert openvino_calls == {"convert": 0, "pair": 0}
+    assert all(np.array_equal(f, flows[0]) for f in flows)
 
 
-def test_weakly_held_model_gone(model):
-    backend = TorchBackend(neuflow.neuflow_test().eval(), device="cpu", precision="fp32", weak_model=True)
-    with pytest.raises(RuntimeError, match="the model of this TorchBackend has been deleted"):
-        backend.network
-    kept = TorchBackend(model, device="cpu", precision="bf16", weak_model=True)  # a bf16 copy: its own, held
-    assert kept.network is not model and next(kept.network.parameters()).dtype == torch.bfloat16
-
-
-def test_stream_keeps_its_model_alive(emulated_bf16):
-    """The cache holds a caller's fp32 model weakly; a FlowStream made with a temporary model still runs."""
-    stream = neuflow.FlowStream(neuflow.neuflow_test().eval(), device="cpu")
-    import gc
-
-    gc.collect()
-    img0, img1 = _frames()
-    assert stream.push(img0) is None and stream.push(img1).shape == (64, 96, 2)
+def test_warm_up_of_a_passed_model_says_how(model):
+    with pytest.raises(InputError, match=r"warm_up prepares what estimate_flow keeps: weights loaded by name or path, "
+                                         r"or a ready backend; for your model build the backend once"):
+        neuflow.warm_up(64, 96, model=model)
+    ready = open_backend(model, backend="torch", device="cpu", precision="fp32")
+    assert neuflow.warm_up(64, 96, model=ready) == "torch"

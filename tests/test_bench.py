@@ -13,7 +13,8 @@ import torch
 import neuflow
 from helpers import ListDataset
 from neuflow import bench
-from neuflow.checkpoint import default_weights_path, save_weights
+from neuflow.checkpoint import save_weights
+from neuflow.pretrained import default_weights_path
 from neuflow.cli import main
 from neuflow.errors import InputError
 from neuflow.precision import cpu_has_native_bf16
@@ -33,10 +34,11 @@ def report():
     config = bench.BenchConfig(sizes=(SIZE,), modes=("pair", "stream"), outputs=("full", "s8"), precisions=("fp32",),
                                threads=1, warmup=0, repeats=2, peers=("dis_ultrafast", "farneback", "raft_large"),
                                budget_gb=1.0)
-    return bench.run_benchmark({"neuflow": neuflow.neuflow_test()}, config, accuracy=_accuracy_set(),
+    return bench.run_benchmark({"neuflow": neuflow.models.neuflow_test()}, config, accuracy=_accuracy_set(),
                                accuracy_name="shifted texture", random_weights=True)
 
 
+@pytest.mark.slow
 def test_records_cover_every_combination(report):
     keys = {(r.method, r.mode, r.output) for r in report.records}
     assert keys == {("neuflow", m, o) for m in ("pair", "stream") for o in ("full", "s8")} | {
@@ -50,11 +52,12 @@ def test_records_cover_every_combination(report):
         assert (r.height, r.width) == SIZE and r.time_ratio_to_neuflow > 0
 
 
+@pytest.mark.slow
 def test_neuflow_records_carry_flops_memory_and_ratios(report):
     nf = {(r.mode, r.output): r for r in report.records if r.method == "neuflow"}
     ref = nf[("pair", "full")]
     assert ref.time_ratio_to_neuflow == pytest.approx(1.0)
-    assert ref.params == sum(p.numel() for p in neuflow.neuflow_test().parameters())
+    assert ref.params == sum(p.numel() for p in neuflow.models.neuflow_test().parameters())
     assert nf[("pair", "s8")].gflops < ref.gflops  # the 1/8 output skips the upsampler
     assert nf[("stream", "full")].gflops < ref.gflops  # one backbone per frame instead of two
     for r in nf.values():
@@ -67,6 +70,7 @@ def test_neuflow_records_carry_flops_memory_and_ratios(report):
     assert all(v > 0 for v in report.yardstick_gflops_per_s.values())
 
 
+@pytest.mark.slow
 def test_epe_filled_for_full_output_methods(report):
     for r in report.records:
         if r.output == "full" and r.median_s is not None:
@@ -77,6 +81,7 @@ def test_epe_filled_for_full_output_methods(report):
     assert dis.epe < 3.0  # a plain shift is easy for DIS
 
 
+@pytest.mark.slow
 def test_json_markdown_and_plot(report, tmp_path):
     bench.write_json(report, tmp_path / "b.json")
     data = json.loads((tmp_path / "b.json").read_text())
@@ -91,6 +96,7 @@ def test_json_markdown_and_plot(report, tmp_path):
     assert (tmp_path / "fig.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_plot_needs_epe(report, tmp_path):
     empty = bench.BenchReport(records=[dataclasses.replace(r, epe=None) for r in report.records],
                               yardstick_gflops_per_s={})
@@ -119,17 +125,20 @@ def test_bench_frames_are_a_shift():
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    (dict(modes=("video",)), r"unknown mode 'video'; expected one of pair, stream"),
-    (dict(precisions=("int4",)), r"unknown precision 'int4'"),
-    (dict(peers=("pwcnet",)), r"unknown peer 'pwcnet'"),
-    (dict(backends=("tensorrt",)), r"unknown backend 'tensorrt'"),
+    (dict(modes=("video",)), r"mode must be 'pair' or 'stream', got 'video'"),
+    (dict(precisions=("int4",)), r"precision must be one of fp32, bf16, fp16, int8, got 'int4'"),
+    (dict(peers=("pwcnet",)), r"peer must be one of dis_ultrafast, .*, got 'pwcnet'"),
+    (dict(backends=("tensorrt",)), r"backend must be 'torch' or 'openvino', got 'tensorrt'"),
+    (dict(casts=("fp8",)), r"cast must be 'weights' or 'autocast', got 'fp8'"),
+    (dict(backends=("eager",)), r"bench backend 'eager' is now backend 'torch' with cast 'autocast': "
+                                r"backends=\('torch',\), casts=\('autocast',\) \(--backend torch --cast autocast\)"),
     (dict(sizes=((16, 64),)), r"at least 32x32 \(H x W\), got 16x64"),
     (dict(repeats=0), r"repeats must be >= 1"),
     (dict(device="tpu"), r"device must be cpu or cuda"),
 ])
 def test_exception_config(kwargs, match):
     with pytest.raises(InputError, match=match):
-        bench.run_benchmark({"neuflow": neuflow.neuflow_test()}, bench.BenchConfig(**kwargs))
+        bench.run_benchmark({"neuflow": neuflow.models.neuflow_test()}, bench.BenchConfig(**kwargs))
 
 
 # ---------------------------------------------------------------- CLIs
@@ -141,7 +150,7 @@ def test_cli_bench_writes_outputs(tmp_path, capsys):
                "--plot", str(tmp_path / "b.png")])
     assert rc == 0
     out = capsys.readouterr()
-    assert "| neuflow | eager | 32×48 |" in out.out
+    assert "| neuflow | torch | autocast | 32×48 |" in out.out
     if default_weights_path() is None:
         assert "randomly initialised weights" in out.err
     records = json.loads((tmp_path / "b.json").read_text())["records"]
@@ -152,7 +161,7 @@ def test_cli_bench_writes_outputs(tmp_path, capsys):
 def test_cli_eval_synthetic(tmp_path, capsys):
     pytest.importorskip("neuflow.data.synthetic")
     weights = tmp_path / "tiny.pt"
-    save_weights(weights, neuflow.neuflow_test())
+    save_weights(weights, neuflow.models.neuflow_test())
     rc = main(["eval", "--dataset", "synthetic", "--count", "2", "--size", "48x64", "--weights", str(weights),
                "--per-image", "--no-progress", "--json", str(tmp_path / "e.json"), "--csv", str(tmp_path / "e.csv")])
     assert rc == 0
@@ -168,7 +177,7 @@ def test_cli_eval_errors(tmp_path, capsys):
     assert main(["eval", "--dataset", "sintel", "--weights", str(tmp_path / "none.pt")]) == 2
     assert "checkpoint not found" in capsys.readouterr().err
     weights = tmp_path / "tiny.pt"
-    save_weights(weights, neuflow.neuflow_test())
+    save_weights(weights, neuflow.models.neuflow_test())
     assert main(["eval", "--dataset", "sintel", "--weights", str(weights)]) == 2
     assert "dataset 'sintel' needs --root" in capsys.readouterr().err
     if default_weights_path() is None:
@@ -201,7 +210,7 @@ def test_cli_eval_fake_dataset_tree(tmp_path, capsys, dataset):
         _write_sequence(tmp_path / "training" / "clean" / "alley", tmp_path / "training" / "flow" / "alley",
                         ["frame_0001", "frame_0002", "frame_0003"])
     weights = tmp_path / "tiny.pt"
-    save_weights(weights, neuflow.neuflow_test())
+    save_weights(weights, neuflow.models.neuflow_test())
     rc = main(["eval", "--dataset", dataset, "--root", str(tmp_path), "--weights", str(weights), "--no-progress",
                "--json", str(tmp_path / "e.json")])
     assert rc == 0, capsys.readouterr().err
@@ -210,16 +219,34 @@ def test_cli_eval_fake_dataset_tree(tmp_path, capsys, dataset):
     assert math.isfinite(data["metrics"]["epe"]) and data["settings"]["padding"] == "sintel"
 
 
-def test_prepared_backend_and_failure_notes():
-    pytest.importorskip("neuflow.precision")
-    config = bench.BenchConfig(sizes=((32, 48),), precisions=("bf16", "fp16"), backends=("prepared",), peers=(),
+def test_weights_cast_and_failure_notes():
+    config = bench.BenchConfig(sizes=((32, 48),), precisions=("bf16", "fp16"), casts=("weights",), peers=(),
                                memory=False, flops=False, yardstick=False, warmup=0, repeats=1)
-    report = bench.run_benchmark({"neuflow": neuflow.neuflow_test()}, config)
+    model = neuflow.models.neuflow_test().train()
+    report = bench.run_benchmark({"neuflow": model}, config)
+    assert model.training and next(model.parameters()).dtype == torch.float32  # the caller's model is not changed
     bf16, fp16 = report.records
-    assert bf16.backend == "prepared" and bf16.median_s is not None and bf16.note == ""
+    assert (bf16.backend, bf16.cast) == ("torch", "weights") and bf16.median_s is not None and bf16.note == ""
     assert fp16.median_s is None and fp16.note.startswith("failed: ") and "fp16" in fp16.note
-    backend = bench.bench_backend(neuflow.neuflow_test(), "prepared", "bf16")
+    backend = bench.bench_backend(neuflow.models.neuflow_test(), "torch", "bf16", "weights")
     assert backend.cast == "weights" and next(backend.network.parameters()).dtype == torch.bfloat16
+    eager = bench.bench_backend(model, "torch", "bf16", "autocast")
+    assert eager.cast == "autocast" and eager.network is model  # fp32 weights, run as they are
+    with pytest.warns(DeprecationWarning, match="bench backend 'prepared' is deprecated: use backend 'torch' with "
+                                                "cast 'weights'"):
+        assert bench.bench_backend(model, "prepared", "bf16").cast == "weights"
+
+
+def test_cli_bench_old_backend_names_warn_and_map_to_casts(tmp_path, capsys):
+    rc = main(["bench", "--sizes", "32x48", "--model", "neuflow_test", "--repeats", "1", "--warmup", "0",
+               "--threads", "1", "--peers", "--no-memory", "--no-yardstick", "--no-flops", "--quiet",
+               "--backend", "eager", "prepared", "--json", str(tmp_path / "b.json")])
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "neuflow bench: warning: --backend eager is deprecated; use --backend torch --cast autocast" in err
+    assert "neuflow bench: warning: --backend prepared is deprecated; use --backend torch --cast weights" in err
+    records = json.loads((tmp_path / "b.json").read_text())["records"]
+    assert [(r["backend"], r["cast"]) for r in records] == [("torch", "autocast"), ("torch", "weights")]
 
 
 def test_yardstick_times_an_emulated_precision_only_when_asked(emulated_bf16, monkeypatch):
@@ -235,7 +262,7 @@ def test_yardstick_times_an_emulated_precision_only_when_asked(emulated_bf16, mo
     monkeypatch.setattr(bench_run, "matmul_step", lambda p, device, n: timed.append((p, n)) or (lambda: None))
     config = bench.BenchConfig(sizes=((32, 48),), precisions=("fp32",), peers=(), memory=False, flops=False,
                                warmup=0, repeats=1)
-    report = bench.run_benchmark({"neuflow": neuflow.neuflow_test()}, config)
+    report = bench.run_benchmark({"neuflow": neuflow.models.neuflow_test()}, config)
     assert timed == [("fp32", 2048)] and set(report.yardstick_gflops_per_s) == {"fp32"}
     assert "flags:" in report.markdown()  # the CPU is named beside the table
 
@@ -257,7 +284,7 @@ def test_refinement_rows_beside_the_network():
     config = bench.BenchConfig(sizes=(SIZE,), modes=("pair", "stream"), outputs=("full", "s8"), precisions=("fp32",),
                                threads=1, warmup=0, repeats=1, peers=(), memory=False, flops=False,
                                refines=("none", "variational", "auto"))  # auto: none for random weights
-    report = bench.run_benchmark({"neuflow": neuflow.neuflow_test()}, config, accuracy=_accuracy_set())
+    report = bench.run_benchmark({"neuflow": neuflow.models.neuflow_test()}, config, accuracy=_accuracy_set())
     rows = {(r.mode, r.output, r.refine): r for r in report.records}
     assert set(rows) == {(m, o, "none") for m in ("pair", "stream") for o in ("full", "s8")} | {
         ("pair", "full", "variational"), ("stream", "full", "variational")}
@@ -266,14 +293,14 @@ def test_refinement_rows_beside_the_network():
     assert refined.time_ratio_to_neuflow > 0 and refined.epe is not None
     assert refined.epe != rows[("pair", "full", "none")].epe
     assert "| fp32 | variational |" in report.markdown()
-    with pytest.raises(InputError, match="unknown refine 'fast'"):
+    with pytest.raises(InputError, match="refine must be one of none, variational, auto, got 'fast'"):
         bench.BenchConfig(refines=("fast",)).check()
 
 
 def test_cli_eval_refine(tmp_path, capsys):
     pytest.importorskip("neuflow.data.synthetic")
     weights = tmp_path / "tiny.pt"
-    save_weights(weights, neuflow.neuflow_test())
+    save_weights(weights, neuflow.models.neuflow_test())
     epe = {}
     for refine in ("none", "variational"):
         rc = main(["eval", "--dataset", "synthetic", "--count", "2", "--size", "48x64", "--weights", str(weights),

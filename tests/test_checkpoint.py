@@ -8,7 +8,9 @@ import pytest
 import torch
 
 import neuflow
-from neuflow.checkpoint import load_model, read_checkpoint, save_weights
+from neuflow.builders import load_model
+from neuflow.checkpoint import load_file, official_keys, read_checkpoint, save_weights
+from neuflow.models import neuflow_test
 from reference import formula_state_dict
 
 
@@ -33,7 +35,7 @@ def test_bare_and_ddp_prefixed_state_dicts_load(tmp_path):
 
 
 def test_project_format_round_trip_rebuilds_variant(tmp_path):
-    model = neuflow.neuflow_test()
+    model = neuflow_test()
     save_weights(tmp_path / "tiny.pt", model, meta={"data": "unit test"})
     ckpt = read_checkpoint(tmp_path / "tiny.pt")
     assert ckpt["format"] == "neuflow" and ckpt["meta"] == {"data": "unit test"}
@@ -109,3 +111,32 @@ def test_dict_without_state(tmp_path):
     torch.save({"epoch": 3, "lr": 0.1}, path)
     with pytest.raises(neuflow.CheckpointError, match="has no state dict.*found keys: epoch, lr"):
         load_model(path)
+
+
+def test_read_checkpoint_takes_paths_only(tmp_path, monkeypatch):
+    """Names are resolved by neuflow.pretrained, once, before the loader runs: here a name is a missing file."""
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(neuflow.MissingFileError, match="^checkpoint not found: synthetic$"):
+        read_checkpoint("synthetic")
+    with pytest.raises(neuflow.InputError, match=r"^a checkpoint must be given as a path \(str or os.PathLike\), "
+                                                 r"got NeuFlowWeights$"):
+        read_checkpoint(neuflow.NeuFlowWeights.THINGS)
+
+
+def test_load_file_builds_what_the_file_describes(tmp_path):
+    model = neuflow_test()
+    save_weights(tmp_path / "tiny.pt", model)
+    loaded = load_file(tmp_path / "tiny.pt")
+    assert loaded.config == model.config and loaded.training and _same_weights(loaded, model.state_dict())
+    state = formula_state_dict(1)
+    torch.save({"model": state}, tmp_path / "official.pth")  # no model_config: the official v1 dimensions
+    assert load_file(tmp_path / "official.pth").config == neuflow.NeuFlow().config
+
+
+def test_official_keys_rule():
+    assert list(official_keys({"_orig_mod.backbone.block2.conv1.weight": 0})) == ["backbone.block2.conv1.weight"]
+    mixed = {"model.backbone.x": 0, "loss_fn.y": 1}  # not one shared prefix: left for the strict load to report
+    assert official_keys(mixed) == mixed
+    foreign = {"fc.weight": 0, "fc.bias": 1}  # no official names behind the prefix: the keys stay as they are
+    assert official_keys(foreign) == foreign
+    assert neuflow.pretrained.official_keys is official_keys  # its old import path still works

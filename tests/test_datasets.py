@@ -52,7 +52,7 @@ def test_flying_chairs_splits(tmp_path):
 
 def test_flying_chairs_errors(tmp_path):
     root = make_chairs(tmp_path / "c")
-    with pytest.raises(InputError, match=r"split must be one of \('train', 'val'\), got 'training'"):
+    with pytest.raises(InputError, match=r"^split must be 'train' or 'val', got 'training'$"):
         ds.FlyingChairs(root, "training")
     (root / "FlyingChairs_train_val.txt").unlink()
     with pytest.raises(MissingFileError, match=r"split file .*FlyingChairs_train_val\.txt.*split_file="):
@@ -76,9 +76,9 @@ def test_flying_things_pairs_both_directions(tmp_path):
     assert "into_past" in clean.describe(6)["flow"] and clean.describe(6)["img0"].endswith("0007.png")
     test = ds.FlyingThings3D(root, "test", "final", directions=("into_future",))
     assert len(test) == 6 and red(test[0][0]) == 56 and "frames_finalpass/TEST" in test.describe(0)["img0"]
-    with pytest.raises(InputError, match=r"direction must be one of .* got 'forward'"):
+    with pytest.raises(InputError, match=r"^direction must be 'into_future' or 'into_past', got 'forward'$"):
         ds.FlyingThings3D(root, directions=("forward",))
-    with pytest.raises(InputError, match=r"pass_name must be one of \('clean', 'final'\), got 'albedo'"):
+    with pytest.raises(InputError, match=r"^pass_name must be 'clean' or 'final', got 'albedo'$"):
         ds.FlyingThings3D(root, pass_name="albedo")
 
 
@@ -148,7 +148,7 @@ def test_kitti_sparse_valid_masks(tmp_path):
     (root / "training/flow_occ/000001_10.png").unlink()
     with pytest.raises(MissingFileError, match=r"expected the ground-truth flow .*flow_occ/000001_10\.png"):
         ds.KittiFlow(root)
-    with pytest.raises(InputError, match=r"flow_type must be one of"):
+    with pytest.raises(InputError, match=r"^flow_type must be 'flow_occ' or 'flow_noc', got 'flow'$"):
         ds.KittiFlow(root, flow_type="flow")
 
 
@@ -252,7 +252,7 @@ def test_stage_mixtures(tmp_path):
     with pytest.raises(InputError, match=r"sample 0 \(.*frames_cleanpass/TRAIN/A/0000/left/0006\.png\): "
                                          r"sample of 40x48 \(H x W\) is smaller than the crop 384x768"):
         default_crop[0]
-    with pytest.raises(InputError, match=r"stage must be one of \('chairs', 'things', 'mixed', 'kitti'\)"):
+    with pytest.raises(InputError, match=r"^stage must be one of chairs, things, mixed, kitti, got 'sintel2'$"):
         stages.build_stage_dataset("sintel2", root)
     out = tmp_path / "stage.png"
     from neuflow.cli import main
@@ -294,7 +294,7 @@ def test_preview_cli_errors(tmp_path, capsys):
     assert main(["data", "preview", "--dataset", "sintel", "-o", str(tmp_path / "x.png")]) == 2
     assert "--dataset needs --root DIR" in capsys.readouterr().err
     assert main(["data", "preview", "--dataset", "hd1k", "--root", str(tmp_path), "--pass", "clean"]) == 2
-    assert "--pass applies to things, sintel, not hd1k" in capsys.readouterr().err
+    assert "pass_name applies to things, sintel, not hd1k (got 'clean')" in capsys.readouterr().err
     assert main(["data", "preview", "--dataset", "kitti", "--root", str(tmp_path / "none")]) == 2
     assert "expected the folder" in capsys.readouterr().err
     root = make_sintel(tmp_path / "Sintel")
@@ -303,6 +303,7 @@ def test_preview_cli_errors(tmp_path, capsys):
     assert not list(tmp_path.glob("*.png"))
 
 
+@pytest.mark.slow
 def test_augmented_samples_differ_across_dataloader_workers(tmp_path):
     from neuflow.data.transforms import FlowAugmentor, FlowAugmentParams
 

@@ -29,7 +29,7 @@ def _shifted_pair(h, w, dx, dy, seed=0):
 @pytest.fixture(scope="module")
 def tiny_model():
     torch.manual_seed(0)
-    return neuflow.neuflow_test().eval()
+    return neuflow.models.neuflow_test().eval()
 
 
 # ------------------------------------------------------------------ 1/8 protocol
@@ -153,11 +153,38 @@ def test_evaluate_synthetic_split(tiny_model):
 @pytest.mark.parametrize("kwargs, match", [
     (dict(resolution="s4"), r"resolution must be 'full' or 's8', got 's4'"),
     (dict(padding="middle"), r"padding must be 'sintel' or 'kitti', got 'middle'"),
-    (dict(precision="int8"), r"precision must be one of fp32, bf16, fp16, got 'int8'"),
+    (dict(precision="int8"), r"precision 'int8' runs on the OpenVINO backend on the CPU; got backend 'torch'"),
+    (dict(precision="fp64"), r"precision must be one of auto, fp32, bf16, fp16, int8, got 'fp64'"),
 ])
 def test_exception_arguments(tiny_model, kwargs, match):
     with pytest.raises(InputError, match=match):
         evaluate(tiny_model, ListDataset([_shifted_pair(32, 32, 1, 1)]), progress=False, **kwargs)
+
+
+def test_evaluate_leaves_the_callers_model_as_it_was():
+    """evaluate() runs a model in train mode as an eval-mode copy: its training flag and its BatchNorm
+    statistics are unchanged, and the metrics are those of the model in eval mode."""
+    torch.manual_seed(0)
+    model = neuflow.models.neuflow_test().train()
+    stats = {k: v.clone() for k, v in model.state_dict().items()}
+    ds = ListDataset([_shifted_pair(32, 48, 1, 0)])
+    in_train = evaluate(model, ds, progress=False)
+    assert model.training and all(m.training for m in model.modules())
+    assert all(torch.equal(stats[k], v) for k, v in model.state_dict().items())
+    in_eval = evaluate(model.eval(), ds, progress=False)
+    assert in_train.metrics["epe"] == pytest.approx(in_eval.metrics["epe"], rel=1e-6)
+    assert in_train.settings["precision"] == "fp32"
+
+
+def test_evaluate_runs_a_ready_backend_in_its_own_precision(tiny_model):
+    from neuflow.backends import open_backend
+
+    backend = open_backend(tiny_model, backend="torch", device="cpu", precision="bf16")
+    ds = ListDataset([_shifted_pair(32, 48, 1, 0)])
+    assert evaluate(backend, ds, progress=False).settings["precision"] == "bf16"
+    with pytest.raises(InputError, match=r"precision='fp16' needs a PyTorch model; the given torch model runs in "
+                                         r"bf16, as built"):
+        evaluate(backend, ds, progress=False, precision="fp16")
 
 
 def test_exception_samples(tiny_model):

@@ -14,7 +14,7 @@ from neuflow.api import estimate_flow  # noqa: E402
 from neuflow.checkpoint import save_weights  # noqa: E402
 from neuflow.cli import main  # noqa: E402
 from neuflow.errors import FileFormatError, InputError, MissingFileError  # noqa: E402
-from neuflow.export import TOLERANCE_PX, OnnxFlowModel, export_onnx  # noqa: E402
+from neuflow.export import TOLERANCE_PX, OnnxBackend, export_onnx  # noqa: E402
 from neuflow.data.motorcycle import demo_pair  # noqa: E402
 from neuflow.io import read_flow, write_image  # noqa: E402
 
@@ -34,6 +34,7 @@ def static_onnx(model, tmp_path_factory):
     return path, report
 
 
+@pytest.mark.slow
 def test_static_export_checks_and_matches_pytorch(static_onnx, model, pair):
     path, report = static_onnx
     assert path.is_file() and report.path == path and report.sizes == ((48, 64),)
@@ -45,7 +46,7 @@ def test_static_export_checks_and_matches_pytorch(static_onnx, model, pair):
     assert proto.opset_import[0].version >= 18
     assert report.exporter == "dynamo"  # torch.onnx.export(..., dynamo=True), not the TorchScript fallback
     assert {p.key: p.value for p in proto.metadata_props}["neuflow_exporter"] == "dynamo"
-    onnx_model = OnnxFlowModel(path)
+    onnx_model = OnnxBackend(path)
     assert onnx_model.input_size == (48, 64)
     got = estimate_flow(*pair, model=onnx_model)
     want = estimate_flow(*pair, model=model, precision="fp32")
@@ -53,19 +54,21 @@ def test_static_export_checks_and_matches_pytorch(static_onnx, model, pair):
     assert np.abs(want).max() > 0.01  # a real flow, not an all-zero comparison
 
 
+@pytest.mark.slow
 def test_static_export_rejects_other_sizes_with_a_hint(static_onnx):
     path, _ = static_onnx
     x = torch.zeros(1, 3, 64, 64)
     with pytest.raises(InputError, match=r"exported for 48x64 inputs \(H x W\), got 64x64.*--dynamic"):
-        OnnxFlowModel(path)(x, x)
+        OnnxBackend(path)(x, x)
 
 
+@pytest.mark.slow
 def test_dynamic_export_runs_at_any_size(model, tmp_path):
     path = tmp_path / "dynamic.onnx"
     report = export_onnx(model, path, height=40, width=56, dynamic=True)  # traced at 48x64
     assert report.sizes == ((40, 56), (48, 64), (64, 96))
     assert report.max_abs_diff <= TOLERANCE_PX and report.exporter == "dynamo"
-    onnx_model = OnnxFlowModel(path)
+    onnx_model = OnnxBackend(path)
     assert onnx_model.input_size is None
     # the bare session, a batch of 3 at a size that is not a multiple of 16: padded inside the graph
     x0, x1 = torch.rand(3, 3, 50, 70) * 255, torch.rand(3, 3, 50, 70) * 255
@@ -90,6 +93,21 @@ def test_export_error_messages(model, tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_old_name_and_in_graph_padding_follow_the_one_rule():
+    """OnnxFlowModel is the old name of OnnxBackend (one release); the dynamic export's in-graph padding is
+    Padding's, placed by the one split rule, for both modes."""
+    from neuflow.backends import OnnxFlowModel
+    from neuflow.export import _pad_traceable
+    from neuflow.models import NeuFlow, Padding
+
+    assert OnnxFlowModel is OnnxBackend
+    x = torch.rand(2, 3, 37, 53)
+    for mode in ("sintel", "kitti"):
+        pad = Padding.for_size(37, 53, mode=mode, divisor=NeuFlow.output_stride)
+        padded, top, left = _pad_traceable(x, mode)
+        assert torch.equal(padded, pad.pad(x)) and (top, left) == (pad.top, pad.left)
+
+
 def test_wrong_onnx_files_give_clear_errors(tmp_path):
     x = helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 3, 32, 32])
     y = helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 3, 32, 32])
@@ -97,15 +115,16 @@ def test_wrong_onnx_files_give_clear_errors(tmp_path):
     other = tmp_path / "other.onnx"
     onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(other))
     with pytest.raises(FileFormatError, match=r"other.onnx is not a NeuFlow export.*got inputs x \[1, 3, 32, 32\]"):
-        OnnxFlowModel(other)
+        OnnxBackend(other)
     junk = tmp_path / "junk.onnx"
     junk.write_text("not onnx")
     with pytest.raises(FileFormatError, match="junk.onnx is not a loadable ONNX model"):
-        OnnxFlowModel(junk)
+        OnnxBackend(junk)
     with pytest.raises(MissingFileError, match="missing.onnx"):
-        OnnxFlowModel(tmp_path / "missing.onnx")
+        OnnxBackend(tmp_path / "missing.onnx")
 
 
+@pytest.mark.slow
 def test_cli_export_then_infer_with_onnxruntime(model, pair, tmp_path, capsys):
     weights = tmp_path / "tiny.pt"
     save_weights(weights, model)
@@ -143,6 +162,7 @@ def test_torchscript_is_only_a_fallback_and_says_so(model, tmp_path, monkeypatch
     assert not (tmp_path / "d.onnx").exists()
 
 
+@pytest.mark.slow
 def test_model_compiles_with_fullgraph(model):
     """The finiteness check reads values, which would break the graph; it is skipped while compiling.
 

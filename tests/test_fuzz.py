@@ -368,26 +368,32 @@ def _check(results: dict[str, str], name: str) -> None:
     assert results[name] == "ok", f"{name}:\n{results[name]}"
 
 
+@pytest.mark.slow
 def test_fuzz_read_flo(fuzz_results):
     _check(fuzz_results, "read_flo")
 
 
+@pytest.mark.slow
 def test_fuzz_read_pfm(fuzz_results):
     _check(fuzz_results, "read_pfm")
 
 
+@pytest.mark.slow
 def test_fuzz_read_kitti_flow(fuzz_results):
     _check(fuzz_results, "read_kitti_flow")
 
 
+@pytest.mark.slow
 def test_fuzz_read_image(fuzz_results):
     _check(fuzz_results, "read_image")
 
 
+@pytest.mark.slow
 def test_fuzz_read_flow_npy(fuzz_results):
     _check(fuzz_results, "read_flow_npy")
 
 
+@pytest.mark.slow
 def test_fuzz_read_checkpoint(fuzz_results):
     _check(fuzz_results, "read_checkpoint")
 

@@ -110,6 +110,7 @@ def test_pixel_limit_is_checked_by_the_decoders_header_query_before_decoding(tmp
         nio.read_image(tmp_path / "small.png")
 
 
+@pytest.mark.slow
 def test_hostile_images_through_the_cli_stay_under_1_5_gb(tmp_path):
     folder = tmp_path / "frames"
     folder.mkdir()
@@ -152,7 +153,7 @@ def _save(path: Path, obj) -> Path:
 
 
 def test_hostile_checkpoints_are_refused_before_anything_is_built(tmp_path, monkeypatch):
-    state = {k: v.clone() for k, v in neuflow.neuflow_test().state_dict().items()}
+    state = {k: v.clone() for k, v in neuflow.models.neuflow_test().state_dict().items()}
     tiny_cfg = dict(feature_dim=14, refine_width=16, refine_layers=1)
     cases = {
         "huge": ({"model": state, "model_config": {**tiny_cfg, "feature_dim": 100_000}},
@@ -178,7 +179,7 @@ def test_hostile_checkpoints_are_refused_before_anything_is_built(tmp_path, monk
     monkeypatch.setattr(neuflow.NeuFlow, "__init__", spy)
     for name, (obj, match) in cases.items():
         with pytest.raises(CheckpointError, match=match):
-            checkpoint.load_model(_save(tmp_path / f"{name}.pt", obj))
+            checkpoint.load_file(_save(tmp_path / f"{name}.pt", obj))
         assert all(kw.get("feature_dim", 90) <= 512 for kw in built)  # never a huge model, even on "meta"
     # deflated zip entries that inflate ~1000:1: refused from the declared sizes, before torch.load
     big = _save(tmp_path / "plain.pt", {"model": {"w": torch.zeros(4_000_000)}})
@@ -215,7 +216,7 @@ def test_nested_aliases_and_shared_references_are_never_expanded(tmp_path):
     with pytest.raises(InputError, match="the config is too large"):
         apply_overrides({"data": {"synthetic": {"k": _bomb()}}})
     # a training checkpoint whose stored config is a reference bomb (pickle memo: a tiny file)
-    state = {k: v.clone() for k, v in neuflow.neuflow_test().state_dict().items()}
+    state = {k: v.clone() for k, v in neuflow.models.neuflow_test().state_dict().items()}
     path = _save(tmp_path / "c.pt", {"format": "neuflow", "kind": "training", "model": state, "optimizer": {},
                                      "scheduler": {}, "step": 1, "rng": {}, "config": {"data": _bomb()}})
     assert path.stat().st_size < 7_000_000  # the weights; the config itself pickles to a few hundred bytes
@@ -245,6 +246,7 @@ def test_non_finite_predictions_are_outliers_and_a_non_finite_epe(tmp_path):
     assert "3 of 32 valid pixels have a NaN or infinite prediction" in result.table()
 
 
+@pytest.mark.slow
 def test_training_stops_on_a_non_finite_loss(tmp_path, monkeypatch):
     import importlib
 
@@ -287,7 +289,7 @@ def test_float_images_in_0_1_are_refused_or_mapped_by_value_range(model):
 
 def test_shared_model_is_never_changed_and_streams_are_locked():
     torch.manual_seed(0)
-    shared = neuflow.neuflow_test().train()
+    shared = neuflow.models.neuflow_test().train()
     before = {k: v.clone() for k, v in shared.state_dict().items()}
     rng = np.random.default_rng(1)
     pairs = [(f := rng.integers(0, 255, (64, 96, 3), dtype=np.uint8), np.roll(f, 3, axis=1)) for _ in range(3)]
@@ -303,7 +305,7 @@ def test_shared_model_is_never_changed_and_streams_are_locked():
     assert shared.training
     for k, v in shared.state_dict().items():
         assert torch.equal(v, before[k]), k  # BatchNorm running buffers untouched
-    reference = neuflow.neuflow_test()
+    reference = neuflow.models.neuflow_test()
     reference.load_state_dict(before)
     reference.eval()
     for i in results:
@@ -357,6 +359,7 @@ def _tiny_cfg(tmp_path, *extra):
     return neuflow.train.load_config(CONFIGS / "synthetic.yaml", [*TINY, f"out_dir={tmp_path / 'run'}", *extra])
 
 
+@pytest.mark.slow
 def test_train_never_destroys_an_earlier_run(tmp_path, capsys):
     neuflow.train.fit(_tiny_cfg(tmp_path, "max_steps=2"))
     run = tmp_path / "run"
@@ -394,7 +397,7 @@ def test_infer_never_overwrites_inputs_or_its_own_outputs(tmp_path, capsys):
             cv2.imwrite(str(tmp_path / d / f"f{i}.png"), rng.integers(0, 255, (48, 64, 3), dtype=np.uint8))
     cv2.imwrite(str(tmp_path / "s1" / "f1.jpg"), rng.integers(0, 255, (48, 64, 3), dtype=np.uint8))
     weights = tmp_path / "w.pt"
-    checkpoint.save_weights(weights, neuflow.neuflow_test())
+    checkpoint.save_weights(weights, neuflow.models.neuflow_test())
     base = ["infer", "--weights", str(weights), "--no-progress", "--backend", "torch"]
     for inputs, match in (([str(tmp_path / "s1")], "have the same name 'f1'"),
                           ([str(tmp_path / "s*" / "*.png")], "have the same name 'f0'")):
@@ -442,7 +445,7 @@ def test_one_line_errors_instead_of_tracebacks(tmp_path, capsys, monkeypatch):
     writer.write(np.zeros((48, 64, 3), np.uint8))
     writer.release()
     weights = tmp_path / "w.pt"
-    checkpoint.save_weights(weights, neuflow.neuflow_test())
+    checkpoint.save_weights(weights, neuflow.models.neuflow_test())
     assert main(["infer", str(video), "-o", str(tmp_path / "v"), "--weights", str(weights), "--no-progress"]) == 2
     assert "no flow computed: the input gave 1 readable frame(s)" in _one_line(capsys.readouterr().err)
     import neuflow.cli.infer as cli_infer

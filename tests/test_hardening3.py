@@ -87,7 +87,9 @@ def test_eval_checks_memory_before_running(model, tmp_path, capsys, monkeypatch)
     weights = tmp_path / "w.pt"
     save_weights(weights, model)
     monkeypatch.setattr(ev, "available_bytes", lambda device: 100_000)
-    monkeypatch.setattr(ev.TorchBackend, "pair", lambda *a, **k: pytest.fail("ran a pair that cannot fit"))
+    from neuflow.backends import TorchBackend
+
+    monkeypatch.setattr(TorchBackend, "pair", lambda *a, **k: pytest.fail("ran a pair that cannot fit"))
     assert main(["eval", "--dataset", "sintel", "--root", str(tmp_path / "Sintel"), "--weights", str(weights),
                  "--no-progress"]) == 2
     assert "40x48 (H x W): its evaluation needs about" in _one_line(capsys.readouterr().err)
@@ -478,6 +480,7 @@ def test_a_frame_count_that_overstates_is_the_end_not_a_broken_frame(model, tmp_
         assert _files(out) == ["vfr_000000.npy", "vfr_000001.npy", "vfr_000002.npy", "vfr_flow.mp4"]
 
 
+@pytest.mark.slow
 def test_names_that_are_not_utf8_do_not_crash_opencv(model, tmp_path):
     weights = tmp_path / "w.pt"
     save_weights(weights, model)
@@ -505,6 +508,7 @@ def test_names_that_are_not_utf8_do_not_crash_opencv(model, tmp_path):
 
 # ------------------------------------------------------------------------------------------ 5. rough edges
 
+@pytest.mark.slow
 def test_rough_edges_of_a_new_user(tmp_path, capsys, monkeypatch):
     # neuflow weights list | head -1: no "Broken pipe", exit 0
     r = subprocess.run(["bash", "-c", f"set -o pipefail; {sys.executable} -m neuflow weights list | head -1"],

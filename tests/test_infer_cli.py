@@ -212,9 +212,9 @@ def test_demo_writes_its_picture_and_reports(tmp_path, capsys):
 
 
 def test_demo_without_bundled_weights_says_untrained(tmp_path, capsys, monkeypatch):
-    import neuflow.checkpoint
+    import neuflow.pretrained
 
-    monkeypatch.setattr(neuflow.checkpoint, "default_weights_path", lambda: None)
+    monkeypatch.setattr(neuflow.pretrained, "default_weights_path", lambda: None)
     assert main(["demo", "-o", str(tmp_path / "d.png")]) == 0
     assert "untrained" in capsys.readouterr().out.lower()
 
@@ -222,9 +222,9 @@ def test_demo_without_bundled_weights_says_untrained(tmp_path, capsys, monkeypat
 def test_demo_picks_the_bundled_weights_when_present(weights, tmp_path, capsys, monkeypatch):
     from pathlib import Path
 
-    import neuflow.checkpoint
+    import neuflow.pretrained
 
-    monkeypatch.setattr(neuflow.checkpoint, "default_weights_path", lambda: Path(weights))
+    monkeypatch.setattr(neuflow.pretrained, "default_weights_path", lambda: Path(weights))
     assert main(["demo", "-o", str(tmp_path / "d.png")]) == 0
     text = capsys.readouterr().out
     assert "untrained" not in text.lower() and "EPE" in text

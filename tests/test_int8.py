@@ -18,6 +18,7 @@ pytest.importorskip("nncf")
 CASES = Path(__file__).parent / "isolated" / "int8_cases.py"
 
 
+@pytest.mark.slow
 def test_int8_cases_in_their_own_process():
     proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(CASES)],
                           capture_output=True, text=True, timeout=900)

@@ -79,14 +79,14 @@ def test_eval_json_carries_the_aliases():
             img = torch.rand(3, 32, 48) * 255
             return img, img, torch.ones(2, 32, 48), torch.ones(32, 48)
 
-    metrics = evaluate(neuflow.neuflow_test(), Shifted(), progress=False).to_dict()["metrics"]
+    metrics = evaluate(neuflow.models.neuflow_test(), Shifted(), progress=False).to_dict()["metrics"]
     for name in ("epe", "px1", "px3", "px5", "f1", "flall"):
         assert name in metrics
     assert 0.0 <= metrics["px1"] <= metrics["px3"] <= metrics["px5"] <= 1.0
 
 
 def test_estimate_flow_can_return_a_tensor():
-    model = neuflow.neuflow_test()
+    model = neuflow.models.neuflow_test()
     rng = np.random.default_rng(1)
     img0 = rng.integers(0, 255, (40, 56, 3), dtype=np.uint8)
     img1 = np.roll(img0, 2, axis=1)
@@ -105,7 +105,7 @@ def test_estimate_flow_can_return_a_tensor():
 @pytest.mark.cuda
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 def test_tensor_output_stays_on_cuda(tmp_path):
-    model = neuflow.neuflow_test().cuda()
+    model = neuflow.models.neuflow_test().cuda()
     img0 = torch.randint(0, 255, (3, 48, 64), dtype=torch.uint8, device="cuda")
     out = neuflow.estimate_flow(img0, torch.roll(img0, 2, dims=2), model=model, return_tensor=True)
     assert out.device.type == "cuda" and out.shape == (2, 48, 64)
@@ -116,12 +116,13 @@ def test_tensor_output_stays_on_cuda(tmp_path):
 
 
 # ----------------------------------------------------------------------------- ONNX: any size, followable hints
+@pytest.mark.slow
 @pytest.mark.parametrize("padding", ["sintel", "kitti"])
 def test_dynamic_onnx_file_takes_any_size_in_plain_onnxruntime(tmp_path, padding):
     ort = pytest.importorskip("onnxruntime")
     from neuflow.export import export_onnx
 
-    model = neuflow.neuflow_test()
+    model = neuflow.models.neuflow_test()
     report = export_onnx(model, tmp_path / "d.onnx", height=48, width=64, dynamic=True, padding=padding)
     assert (56, 68) in report.sizes  # the export's own check covers a size that is not a multiple of 16
     session = ort.InferenceSession(str(tmp_path / "d.onnx"), providers=["CPUExecutionProvider"])

@@ -103,7 +103,7 @@ def test_eval_returns_single_full_resolution_flow(case_a):
 
 @pytest.mark.parametrize("size", [(436, 1024), (375, 1242), (100, 130), (32, 32), (33, 47)])
 def test_any_size_output_is_cropped_back(size):
-    model = neuflow.neuflow_test().eval()
+    model = neuflow.models.neuflow_test().eval()
     img0 = torch.rand(1, 3, *size) * 255
     with torch.no_grad():
         flow = model(img0, img0.roll(2, dims=-1))[-1]
@@ -115,18 +115,18 @@ def test_any_size_output_is_cropped_back(size):
 
 
 def test_padding_matches_official_input_padder():
-    p = neuflow.Padding.for_size(436, 1024)
+    p = neuflow.models.Padding.for_size(436, 1024, divisor=16)
     assert (p.top, p.bottom, p.left, p.right) == (6, 6, 0, 0)
-    p = neuflow.Padding.for_size(375, 1242, mode="kitti")
+    p = neuflow.models.Padding.for_size(375, 1242, mode="kitti", divisor=16)
     assert (p.top, p.bottom, p.left, p.right) == (0, 9, 3, 3)
-    p = neuflow.Padding.for_size(375, 1242)
+    p = neuflow.models.Padding.for_size(375, 1242, divisor=16)
     assert (p.top, p.bottom) == (4, 5)  # odd pixel at the bottom
 
 
 def test_padded_input_equals_manual_pad_and_crop():
-    model = neuflow.neuflow_test().eval()
+    model = neuflow.models.neuflow_test().eval()
     img0, img1 = torch.rand(2, 1, 3, 50, 70) * 255
-    pad = neuflow.Padding.for_size(50, 70)
+    pad = neuflow.models.Padding.for_size(50, 70, divisor=16)
     with torch.no_grad():
         inside = model(img0, img1)[-1]
         outside = pad.crop(model(pad.pad(img0), pad.pad(img1))[-1])
@@ -134,7 +134,7 @@ def test_padded_input_equals_manual_pad_and_crop():
 
 
 def test_sizes_and_batches_change_between_calls():
-    model = neuflow.neuflow_test().eval()
+    model = neuflow.models.neuflow_test().eval()
     with torch.no_grad():
         for b, h, w in [(1, 64, 64), (3, 96, 128), (2, 48, 80), (1, 64, 64)]:
             img = torch.rand(b, 3, h, w) * 255
@@ -142,7 +142,7 @@ def test_sizes_and_batches_change_between_calls():
 
 
 def test_batch_items_are_independent_in_eval():
-    model = neuflow.neuflow_test().eval()
+    model = neuflow.models.neuflow_test().eval()
     img0, img1 = torch.rand(2, 2, 3, 64, 96) * 255
     with torch.no_grad():
         both = model(img0, img1)[-1]
@@ -151,7 +151,7 @@ def test_batch_items_are_independent_in_eval():
 
 
 def test_cpu_determinism():
-    model = neuflow.neuflow_test().eval()
+    model = neuflow.models.neuflow_test().eval()
     img0, img1 = torch.rand(2, 1, 3, 64, 96) * 255
     with torch.no_grad():
         a = model(img0, img1)[-1]
@@ -160,7 +160,7 @@ def test_cpu_determinism():
 
 
 def test_backward_gives_finite_gradients():
-    model = neuflow.neuflow_test().train()
+    model = neuflow.models.neuflow_test().train()
     img0, img1 = torch.rand(2, 2, 3, 64, 64) * 255
     loss = sum(f.abs().mean() for f in model(img0, img1))
     loss.backward()
@@ -170,7 +170,7 @@ def test_backward_gives_finite_gradients():
 
 def test_bf16_autocast_runs_and_stays_close():
     torch.manual_seed(3)
-    model = neuflow.neuflow_test().eval()
+    model = neuflow.models.neuflow_test().eval()
     img0 = torch.rand(1, 3, 64, 96) * 255
     img1 = img0.roll(3, dims=-1)
     with torch.no_grad():
@@ -184,7 +184,7 @@ def test_bf16_autocast_runs_and_stays_close():
 def test_bf16_weights_run():
     """bf16 weights agree with fp32: measured mean EPE 0.015 px (max 0.038 px) on a mean flow of 2.1 px;
     bound about 3x that."""
-    model = neuflow.neuflow_test().eval()
+    model = neuflow.models.neuflow_test().eval()
     img = torch.rand(1, 3, 64, 64) * 255
     img1 = img.roll(3, dims=-1)
     with torch.no_grad():
@@ -197,7 +197,7 @@ def test_bf16_weights_run():
 
 
 def test_stream_pieces_equal_forward():
-    model = neuflow.neuflow_test().eval()
+    model = neuflow.models.neuflow_test().eval()
     frames = torch.rand(3, 1, 3, 64, 80) * 255
     with torch.no_grad():
         feats = [model.encode(f) for f in frames]
@@ -280,14 +280,14 @@ def test_tokens_are_row_major():
     ids=["numpy", "rank", "channels", "dtype", "empty", "mismatch", "too-small", "nan"],
 )
 def test_input_errors(img0, img1, message):
-    model = neuflow.neuflow_test().eval()
+    model = neuflow.models.neuflow_test().eval()
     img1 = img0 if img1 is None else img1
     with pytest.raises(neuflow.InputError, match=message):
         model(img0, img1)
 
 
 def test_inf_in_second_image_is_named():
-    model = neuflow.neuflow_test().eval()
+    model = neuflow.models.neuflow_test().eval()
     img = torch.zeros(1, 3, 64, 64)
     bad = img.clone()
     bad[0, 0, 0, 0] = float("inf")
@@ -296,7 +296,7 @@ def test_inf_in_second_image_is_named():
 
 
 def test_bad_output_option():
-    model = neuflow.neuflow_test().eval()
+    model = neuflow.models.neuflow_test().eval()
     img = torch.zeros(1, 3, 64, 64)
     with pytest.raises(neuflow.InputError, match="output must be one of full, s8, both, all, got 'half'"):
         model(img, img, output="half")

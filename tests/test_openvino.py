@@ -18,7 +18,7 @@ from neuflow.precision import cpu_has_native_bf16
 from neuflow.sources import open_source
 
 ov = pytest.importorskip("openvino")
-from neuflow.backends.openvino import CACHE_ENV, OpenVinoFlowModel  # noqa: E402
+from neuflow.backends.openvino import CACHE_ENV, OpenVinoBackend, OpenVinoFlowModel  # noqa: E402
 
 ATOL = 1e-4
 
@@ -32,7 +32,7 @@ def _frames(h: int, w: int, b: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
 @pytest.fixture(scope="module", autouse=True)
 def ov_cache(tmp_path_factory):
     """One OpenVINO disk cache for the module (``$NEUFLOW_OPENVINO_CACHE``): each graph of the tiny model
-    (per size, output and padding) is exported once, and every later OpenVinoFlowModel, including those
+    (per size, output and padding) is exported once, and every later OpenVinoBackend, including those
     estimate_flow, FlowStream, bench and the CLIs make, loads it in well under a second instead of ~6 s."""
     cache = tmp_path_factory.mktemp("ov-cache")
     with pytest.MonkeyPatch.context() as mp:
@@ -42,7 +42,7 @@ def ov_cache(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def fp32(model):
-    return OpenVinoFlowModel(model, precision="fp32", threads=1)
+    return OpenVinoBackend(model, precision="fp32", threads=1)
 
 
 @pytest.fixture(scope="module")
@@ -55,6 +55,7 @@ def tiny_weights(model, tmp_path_factory):
     return str(path)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("size", [(64, 96), (72, 100)], ids=["multiple-of-16", "padded"])
 @pytest.mark.parametrize("output", ["full", "s8"])
 def test_fp32_pair_equals_pytorch(model, fp32, size, output):
@@ -66,6 +67,7 @@ def test_fp32_pair_equals_pytorch(model, fp32, size, output):
     assert float((got - ref).abs().max()) <= ATOL * max(1.0, float(ref.abs().max()))
 
 
+@pytest.mark.slow
 def test_fp32_encode_decode_equal_pytorch(model, fp32):
     img0, img1 = _frames(64, 96)
     with torch.inference_mode():
@@ -79,11 +81,12 @@ def test_fp32_encode_decode_equal_pytorch(model, fp32):
         fp32.decode(f1, f0, output="full")
 
 
+@pytest.mark.slow
 def test_compiled_graphs_are_cached_per_size(model, monkeypatch):
     exports = []
-    convert = OpenVinoFlowModel._convert
-    monkeypatch.setattr(OpenVinoFlowModel, "_convert", lambda self, *a: exports.append(a) or convert(self, *a))
-    fast = OpenVinoFlowModel(model, precision="fp32", threads=1)
+    convert = OpenVinoBackend._convert
+    monkeypatch.setattr(OpenVinoBackend, "_convert", lambda self, *a: exports.append(a) or convert(self, *a))
+    fast = OpenVinoBackend(model, precision="fp32", threads=1)
     img0, img1 = _frames(48, 64)  # a size no other test uses: exported here, not read from the cache
     fast(img0, img1)
     fast(img1, img0)
@@ -99,12 +102,13 @@ def test_compiled_graphs_are_cached_per_size(model, monkeypatch):
     assert float((got - ref).abs().max()) <= ATOL * max(1.0, float(ref.abs().max()))
 
 
+@pytest.mark.slow
 def test_disk_cache_skips_the_export_later_and_rebuilds_bad_entries(model, tmp_path, monkeypatch):
     cache = tmp_path / "ov-cache"
     img0, img1 = _frames(64, 96)
     with torch.inference_mode():
         ref = model(img0, img1)[-1]
-    first = OpenVinoFlowModel(model, precision="fp32", threads=1, cache_dir=cache)(img0, img1)[-1]
+    first = OpenVinoBackend(model, precision="fp32", threads=1, cache_dir=cache)(img0, img1)[-1]
     entries = sorted(p.name for p in cache.iterdir() if p.is_file())
     # the graph (.xml + .bin) and its compiled model (.blob), each with a manifest of digests (.json)
     assert sorted(p.split(".")[-1] for p in entries) == ["bin", "blob", "json", "json", "xml"]
@@ -114,32 +118,33 @@ def test_disk_cache_skips_the_export_later_and_rebuilds_bad_entries(model, tmp_p
     def no_export(*args, **kwargs):
         raise AssertionError("exported again")
 
-    monkeypatch.setattr(OpenVinoFlowModel, "_convert", no_export)
+    monkeypatch.setattr(OpenVinoBackend, "_convert", no_export)
     monkeypatch.setenv(CACHE_ENV, str(cache))  # the default cache_dir
-    cached = OpenVinoFlowModel(model, precision="fp32", threads=1)
+    cached = OpenVinoBackend(model, precision="fp32", threads=1)
     assert cached.cache_dir == cache
     again = cached(img0, img1)[-1]
     assert float((again - first).abs().max()) <= 1e-5 * max(1.0, float(first.abs().max()))
     assert float((again - ref).abs().max()) <= ATOL * max(1.0, float(ref.abs().max()))
 
-    other = neuflow.neuflow_test().eval()  # other weights: another entry, so it must export
+    other = neuflow.models.neuflow_test().eval()  # other weights: another entry, so it must export
     with pytest.raises(AssertionError, match="exported again"):
-        OpenVinoFlowModel(other, precision="fp32", threads=1)(img0, img1)
+        OpenVinoBackend(other, precision="fp32", threads=1)(img0, img1)
 
     xml = next(cache.glob("pair-*.xml"))
     xml.write_text("<net truncated")
     next(cache.glob("pair-*.blob")).unlink()
     monkeypatch.undo()
     with pytest.warns(UserWarning, match="does not match the digests recorded when it was written"):
-        rebuilt = OpenVinoFlowModel(model, precision="fp32", threads=1, cache_dir=cache)(img0, img1)[-1]
+        rebuilt = OpenVinoBackend(model, precision="fp32", threads=1, cache_dir=cache)(img0, img1)[-1]
     assert float((rebuilt - ref).abs().max()) <= ATOL * max(1.0, float(ref.abs().max()))
     assert xml.read_text().startswith("<?xml")  # rewritten
 
     with pytest.raises(InputError, match="the OpenVINO cache folder .*not-a-folder exists and is not a folder"):
         (tmp_path / "not-a-folder").write_text("")
-        OpenVinoFlowModel(model, cache_dir=tmp_path / "not-a-folder")
+        OpenVinoBackend(model, precision="fp32", cache_dir=tmp_path / "not-a-folder")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not cpu_has_native_bf16(), reason="bf16 is emulated (slow) on CPUs without AMX/AVX512-BF16")
 def test_bf16_changes_epe_by_under_one_percent_on_the_real_pair():
     model = neuflow.load_model(None)
@@ -152,15 +157,20 @@ def test_bf16_changes_epe_by_under_one_percent_on_the_real_pair():
 
     with torch.inference_mode():
         ref = epe(model(x0, x1)[-1])
-    got = epe(OpenVinoFlowModel(model, precision="bf16")(x0, x1)[-1])
+    got = epe(OpenVinoBackend(model, precision="bf16")(x0, x1)[-1])
     assert abs(got - ref) < 0.01 * ref, (ref, got)
 
 
+@pytest.mark.slow
 def test_estimate_flow_and_stream_with_openvino(model):
     frames = [np.random.default_rng(i).integers(0, 255, (64, 96, 3), np.uint8) for i in range(3)]
     torch_flows = [neuflow.estimate_flow(a, b, model=model, device="cpu", precision="fp32")
                    for a, b in zip(frames, frames[1:])]
-    ov_pair = neuflow.estimate_flow(frames[0], frames[1], model=model, precision="fp32", backend="openvino")
+    with pytest.warns(UserWarning, match="compiles the given model with OpenVINO for this call only; for repeated "
+                                         "calls build the backend once"):
+        ov_pair = neuflow.estimate_flow(frames[0], frames[1], model=model, precision="fp32", backend="openvino")
+    ready = neuflow.backends.open_backend(model, backend="openvino", precision="fp32")
+    np.testing.assert_array_equal(neuflow.estimate_flow(frames[0], frames[1], model=ready), ov_pair)
     np.testing.assert_allclose(ov_pair, torch_flows[0], atol=1e-3)
     stream = neuflow.FlowStream(model, precision="fp32", backend="openvino")
     assert stream.push(frames[0]) is None
@@ -172,14 +182,45 @@ def test_estimate_flow_and_stream_with_openvino(model):
     np.testing.assert_allclose(s8[0], ref_s8, atol=1e-3)
 
 
+def test_the_old_name_is_an_alias_for_one_release():
+    from neuflow.backends import OpenVinoBackend as public, OpenVinoFlowModel as old
+
+    assert OpenVinoFlowModel is OpenVinoBackend and old is public is OpenVinoBackend
+
+
+def test_backends_share_one_openvino_core(model):
+    """One Core for the process: a Core per backend unloaded the CPU plugin when the last backend was
+    collected, and a later fork (DataLoader workers, subprocesses) crashed the test run with SIGSEGV."""
+    import gc
+
+    first = OpenVinoBackend(model, precision="fp32")
+    core = first._core
+    del first
+    gc.collect()
+    assert OpenVinoBackend(model, precision="fp32")._core is core
+
+
+def test_open_backend_resolves_the_openvino_precision(model, emulated_bf16):
+    from neuflow.backends import open_backend
+
+    assert open_backend(model, backend="openvino", precision="auto").precision == "fp32"  # no native bf16 here
+    with pytest.raises(InputError, match="backend 'openvino' runs on the CPU; got device 'meta'"):
+        open_backend(model, backend="openvino", device="meta", precision="fp32")
+
+
 def test_openvino_errors(model, monkeypatch):
+    from neuflow.backends import open_backend
+
     with pytest.raises(InputError, match=r"the OpenVINO backend's precision must be one of auto, fp32, bf16, "
                                          r"int8, got 'fp16'"):
-        OpenVinoFlowModel(model, precision="fp16")
+        open_backend(model, backend="openvino", precision="fp16")
     with pytest.raises(InputError, match="model must be a neuflow.NeuFlow, got str"):
-        OpenVinoFlowModel("weights.pt")
+        OpenVinoBackend("weights.pt")
+    with pytest.raises(InputError, match=r"OpenVinoBackend precision must be 'fp32', 'bf16', 'int8', got 'auto'; "
+                                         r"for 'auto' use neuflow.backends.open_backend\(model, backend='openvino'\)"):
+        OpenVinoBackend(model, precision="auto")
     with pytest.raises(InputError, match="output must be 'full' or 's8', got 'all'"):
-        OpenVinoFlowModel(model, precision="fp32")(*_frames(64, 96), output="all")
+        OpenVinoBackend(model, precision="fp32")(*_frames(64, 96), output="all")
     with pytest.raises(InputError, match="backend must be one of auto, torch, openvino, onnxruntime, got 'tensorrt'"):
         neuflow.estimate_flow(np.zeros((64, 64, 3), np.uint8), np.zeros((64, 64, 3), np.uint8), model=model,
                               backend="tensorrt")
@@ -193,7 +234,7 @@ def test_openvino_errors(model, monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_openvino)
     with pytest.raises(MissingDependencyError, match=r"needs the openvino package; install it with: "
                                                r"pip install 'neuflow\[openvino\]'"):
-        OpenVinoFlowModel(model)
+        OpenVinoBackend(model, precision="fp32")
 
 
 def test_infer_auto_backend_picks_openvino_for_long_inputs_only(tmp_path):
@@ -216,13 +257,13 @@ def test_infer_auto_backend_picks_openvino_for_long_inputs_only(tmp_path):
 
 def test_bench_openvino_rows_carry_fps_and_flops(model):
     config = bench.BenchConfig(sizes=((64, 96),), modes=("pair", "stream"), precisions=("fp32",),
-                               backends=("eager", "openvino"), threads=1, warmup=0, repeats=2, peers=(),
+                               backends=("torch", "openvino"), threads=1, warmup=0, repeats=2, peers=(),
                                memory=False, yardstick=False)
     report = bench.run_benchmark({"neuflow": model}, config)
-    rows = {(r.backend, r.mode): r for r in report.records}
-    assert set(rows) == {(b, m) for b in ("eager", "openvino") for m in ("pair", "stream")}
+    rows = {(r.backend, r.cast, r.mode): r for r in report.records}
+    assert set(rows) == {(b, c, m) for b, c in (("torch", "autocast"), ("openvino", "-")) for m in ("pair", "stream")}
     for mode in ("pair", "stream"):
-        eager, fast = rows[("eager", mode)], rows[("openvino", mode)]
+        eager, fast = rows[("torch", "autocast", mode)], rows[("openvino", "-", mode)]
         assert fast.fps > 0 and fast.note == ""
         assert fast.gflops == pytest.approx(eager.gflops) and fast.params == eager.params
 

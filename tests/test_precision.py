@@ -91,6 +91,7 @@ def test_bf16_on_a_cpu_without_it_warns_once_with_the_reason(emulated_bf16, mode
         assert resolve_precision("auto", "cpu") == "fp32"  # auto never picks an emulated precision
 
 
+@pytest.mark.slow
 def test_bf16_warning_on_the_command_line(tmp_path):
     """A real run with oneDNN capped at AVX2 (a CPU without bf16, as neuflow sees it): one warning line."""
     import os
@@ -100,7 +101,7 @@ def test_bf16_warning_on_the_command_line(tmp_path):
     from neuflow.checkpoint import save_weights
 
     torch.manual_seed(0)
-    save_weights(tmp_path / "tiny.pt", neuflow.neuflow_test())
+    save_weights(tmp_path / "tiny.pt", neuflow.models.neuflow_test())
     proc = subprocess.run([sys.executable, "-m", "neuflow", "eval", "--dataset", "synthetic", "--count", "1", "--size",
                            "64x96", "--weights", str(tmp_path / "tiny.pt"), "--precision", "bf16", "--threads", "1",
                            "--no-progress"], capture_output=True, text=True, timeout=300,

@@ -1,4 +1,5 @@
-"""Named weights (neuflow.pretrained): registry, cache, fetch against a loopback HTTP server, hub, ptlflow layout."""
+"""Named weights (neuflow.pretrained, neuflow.builders): registry, enum, builders, cache, fetch against a loopback
+HTTP server, hub, ptlflow layout."""
 
 from __future__ import annotations
 
@@ -18,11 +19,13 @@ import torch
 
 import neuflow
 from helpers import loopback_server
-from neuflow import pretrained
+from neuflow import builders, pretrained
 from neuflow._download import download_verified
-from neuflow.checkpoint import load_model, read_checkpoint
+from neuflow.builders import get_model, list_models, load_model
+from neuflow.checkpoint import read_checkpoint
 from neuflow.cli import main
-from neuflow.errors import DownloadError, InputError, MissingFileError
+from neuflow.errors import CheckpointError, DownloadError, InputError, MissingFileError
+from neuflow.pretrained import NeuFlowWeights, WeightsInfo
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -63,7 +66,7 @@ def server(official):
     not_state = io.BytesIO()
     torch.save({"optimizer": [1, 2, 3]}, not_state)
     wrong_keys = io.BytesIO()
-    torch.save({"model": neuflow.neuflow_test().state_dict()}, wrong_keys)  # other shapes
+    torch.save({"model": neuflow.models.neuflow_test().state_dict()}, wrong_keys)  # other shapes
     _Handler.routes = {
         "/good/neuflow_things.pth": (200, data, None),
         "/good/neuflow_sintel.pth": (200, data, None),
@@ -103,6 +106,80 @@ def test_registry_entries():
     assert synthetic.bundled and synthetic.url is None and pretrained.is_available("synthetic")
     with pytest.raises(InputError, match=r"unknown weights name 'raft'; known names: things, sintel, synthetic"):
         pretrained.weights_info("raft")
+
+
+def test_enum_mirrors_the_registry_and_names_the_default_once():
+    assert [m.value for m in NeuFlowWeights] == list(pretrained.WEIGHTS)  # DEFAULT is an alias, not a member
+    assert NeuFlowWeights.DEFAULT is NeuFlowWeights(pretrained.DEFAULT_WEIGHTS) is NeuFlowWeights.SYNTHETIC
+    assert NeuFlowWeights.THINGS.info is pretrained.WEIGHTS["things"] and NeuFlowWeights("sintel").name == "SINTEL"
+    assert pretrained.weights_info(NeuFlowWeights.THINGS).name == "things"
+    assert pretrained.resolve_weights(NeuFlowWeights.DEFAULT) == pretrained.resolve_weights(None)
+    assert pretrained.default_weights_path() == pretrained.weights_path(pretrained.DEFAULT_WEIGHTS)
+    assert neuflow.NeuFlowWeights is NeuFlowWeights and neuflow.list_weights is pretrained.list_weights
+
+
+@pytest.mark.parametrize("name", list(pretrained.WEIGHTS))
+def test_each_entry_names_its_builder_and_parameter_count(name):
+    info = pretrained.WEIGHTS[name]
+    model = get_model(info.builder)
+    assert sum(p.numel() for p in model.parameters()) == info.num_params
+    assert info.metrics and info.refine in ("none", "variational")
+    if pretrained.is_available(name):  # the bundled file: its weights are the ones counted
+        state = read_checkpoint(pretrained.weights_path(name))["model"]
+        assert sum(state[k].numel() for k, _ in model.named_parameters()) == info.num_params
+
+
+def test_list_models_and_weights_per_model():
+    assert list_models() == ["neuflow_v1", "neuflow_test"] and neuflow.list_models is list_models
+    assert pretrained.list_weights("neuflow_v1") == ["things", "sintel", "synthetic"]
+    assert pretrained.list_weights("neuflow_test") == []
+    with pytest.raises(InputError, match="^model must be 'neuflow_v1' or 'neuflow_test', got 'raft'$"):
+        pretrained.list_weights("raft")
+
+
+def test_builder_without_and_with_weights(home):
+    random = neuflow.neuflow_v1()
+    assert random.training and "weights_name" not in random.__dict__
+    assert neuflow.neuflow_v1(feature_dim=14).config["feature_dim"] == 14
+    loaded = neuflow.neuflow_v1(weights="synthetic")
+    reference = load_model(None)
+    assert loaded.weights_name == "synthetic" and loaded.training
+    assert all(torch.equal(v, reference.state_dict()[k]) for k, v in loaded.state_dict().items())
+    assert get_model("neuflow", weights=NeuFlowWeights.DEFAULT).weights_name == "synthetic"  # an alias
+
+
+@pytest.mark.parametrize("call, error, message", [
+    (lambda: neuflow.neuflow_v1(weights="raft"), InputError,
+     r"^unknown weights name 'raft'; known names: things, sintel, synthetic \(neuflow weights list\)$"),
+    (lambda: neuflow.neuflow_v1(weights=Path("w.pt")), InputError,
+     r"^weights must be a registry name \(things, sintel, synthetic\), a NeuFlowWeights member or None, got "
+     r"PosixPath \(for a file: neuflow.load_model\(path\)\)$"),
+    (lambda: get_model("neuflow_test", weights="synthetic"), InputError,
+     r"^weights 'synthetic' are for neuflow_v1, not neuflow_test; weights for neuflow_test: none$"),
+    (lambda: get_model("raft"), InputError, r"^model variant must be 'neuflow_v1' or 'neuflow_test', got 'raft'$"),
+    (lambda: neuflow.neuflow_v1(weights="synthetic", feature_dim=14), CheckpointError,
+     r"neuflow_synthetic_v1.pt does not match the NeuFlow v1 architecture: .*shape mismatches"),
+    (lambda: neuflow.neuflow_v1(weights="things"), MissingFileError, r"weights 'things' are not downloaded yet"),
+    (lambda: load_model(3), InputError,
+     r"^weights must be a path, a name \(things, sintel, synthetic\), a NeuFlowWeights member or None, got int$"),
+], ids=["unknown-name", "path", "other-variant", "unknown-variant", "overrides-misfit", "not-fetched", "bad-type"])
+def test_builder_exceptions(home, call, error, message):
+    with pytest.raises(error, match=message) as info:
+        call()
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(builder="raft"), r"^WeightsInfo x: builder must be 'neuflow_v1' or 'neuflow_test', got 'raft'$"),
+    (dict(num_params=0), r"^WeightsInfo x: num_params must be a positive integer, got 0$"),
+    (dict(num_params=True), r"^WeightsInfo x: num_params must be a positive integer, got True$"),
+    (dict(refine="fast"), r"^WeightsInfo x: refine must be 'none' or 'variational', got 'fast'$"),
+], ids=["builder", "num-params-zero", "num-params-bool", "refine"])
+def test_weights_info_exceptions(change, message):
+    fields = dict(name="x", file_name="x.pt", base_url=None, builder="neuflow_v1", num_params=1, training_data="",
+                  license="")
+    with pytest.raises(InputError, match=message):
+        WeightsInfo(**{**fields, **change})
 
 
 def test_cache_folder_follows_environment(tmp_path, monkeypatch):
@@ -152,12 +229,35 @@ def test_synthetic_by_name_equals_default(home):
     assert _leftovers(home) == []
 
 
-def test_every_loader_takes_names(home):
-    """read_checkpoint is what --init, resume and load_model share: it resolves names itself."""
-    ckpt = read_checkpoint("synthetic")
-    assert ckpt["format"] == "neuflow" and "model" in ckpt
+def test_names_are_resolved_once_then_read_by_path(home, monkeypatch):
+    """pretrained turns a name into a path once per load; the loader (checkpoint) takes paths only."""
+    calls = []
+    real = pretrained.weights_file
+
+    def counting(name, **kwargs):
+        calls.append(name)
+        return real(name, **kwargs)
+    monkeypatch.setattr(pretrained, "weights_file", counting)
+    monkeypatch.setattr(builders, "weights_file", counting)
+    assert load_model("synthetic").weights_name == "synthetic" and calls == ["synthetic"]
+    calls.clear()
+    assert neuflow.neuflow_v1(weights=NeuFlowWeights.SYNTHETIC).weights_name == "synthetic" and calls == ["synthetic"]
+    with pytest.raises(MissingFileError, match="^checkpoint not found: synthetic$"):
+        read_checkpoint("synthetic")
+    assert pretrained.resolve(None) == (pretrained.weights_path("synthetic"), "synthetic")
+    assert pretrained.resolve(pretrained.weights_path("synthetic")).name == "synthetic"  # a path to a registry file
+    assert pretrained.resolve(home / "mine.pt") == (home / "mine.pt", None)
+
+
+def test_train_init_takes_a_weights_name(home):
+    from neuflow.train.config import load_config
+    from neuflow.train.fit import build_model
+
+    model = build_model(load_config(None, ["init=synthetic"]))
+    reference = load_model("synthetic")
+    assert all(torch.equal(v, reference.state_dict()[k]) for k, v in model.state_dict().items())
     with pytest.raises(MissingFileError, match="neuflow weights fetch things"):
-        read_checkpoint("things")
+        build_model(load_config(None, ["init=things"]))
 
 
 def test_existing_file_wins_over_a_name(tmp_path, monkeypatch):
@@ -272,6 +372,7 @@ def test_cli_weights_name_on_other_commands(home, server, monkeypatch, tmp_path,
     assert out.is_file()
 
 
+@pytest.mark.slow
 def test_python_dash_m_neuflow():
     result = subprocess.run([sys.executable, "-m", "neuflow", "weights", "path", "synthetic"], capture_output=True,
                             text=True, timeout=120, env={**os.environ, "OMP_NUM_THREADS": "1"})
@@ -285,6 +386,9 @@ def test_torch_hub_local(home):
     assert isinstance(model, neuflow.NeuFlow) and not model.training
     with pytest.raises(MissingFileError, match="neuflow weights fetch sintel"):
         torch.hub.load(str(REPO), "neuflow", source="local", weights="sintel", trust_repo=True)
+    assert torch.hub.load(str(REPO), "neuflow", source="local", trust_repo=True).weights_name == "synthetic"
+    built = torch.hub.load(str(REPO), "neuflow_v1", source="local", weights="synthetic", trust_repo=True)
+    assert built.weights_name == "synthetic" and built.training  # the builder itself: as nn.Module builds it
 
 
 def test_ptlflow_lightning_checkpoint_loads(tmp_path, official):
@@ -299,11 +403,3 @@ def test_ptlflow_lightning_checkpoint_loads(tmp_path, official):
         model = load_model(tmp_path / "neuflow-things.ckpt")
         assert all(torch.equal(model.state_dict()[k], v) for k, v in state.items()), prefix
         assert read_checkpoint(tmp_path / "neuflow-things.ckpt")["epoch"] == 3
-
-
-def test_official_keys_rule():
-    assert list(pretrained.official_keys({"_orig_mod.backbone.block2.conv1.weight": 0})) == ["backbone.block2.conv1.weight"]
-    mixed = {"model.backbone.x": 0, "loss_fn.y": 1}  # not one shared prefix: left for the strict load to report
-    assert pretrained.official_keys(mixed) == mixed
-    foreign = {"fc.weight": 0, "fc.bias": 1}  # no official names behind the prefix: the keys stay as they are
-    assert pretrained.official_keys(foreign) == foreign

@@ -91,8 +91,7 @@ def test_pass_both_is_clean_then_final(tmp_path):
     t_both = ds.FlyingThings3D(things, "train", "both", directions=("into_future",))
     t_final = ds.FlyingThings3D(things, "train", "final", directions=("into_future",))
     assert len(t_both) == 12 and t_both.describe(6) == t_final.describe(0)
-    from neuflow.evaluate import build_dataset
-    assert len(build_dataset("things", tmp_path, pass_name="both")) == 2 * 12  # TEST, both directions
+    assert len(registry.build_dataset("things", tmp_path, pass_name="both")) == 2 * 12  # TEST, both directions
 
 
 def test_protocols_and_names():
@@ -100,22 +99,21 @@ def test_protocols_and_names():
     assert registry.ROOT_NAMES == registry.NAMES[:6]
     assert registry.PROTOCOLS["things"] == registry.Protocol("test", "sintel", 400.0)
     assert registry.PROTOCOLS["kitti"].padding == registry.PROTOCOLS["hd1k"].padding == "kitti"
-    from neuflow.evaluate import PROTOCOLS
-    assert PROTOCOLS is registry.PROTOCOLS
+    from neuflow import evaluate
+    assert evaluate.PROTOCOLS is registry.PROTOCOLS and evaluate.build_dataset is registry.build_dataset
     assert set(registry.VALIDATION) <= set(registry.ROOT_NAMES)
 
 
 @pytest.mark.parametrize("kwargs, error, match", [
-    (dict(name="imagenet"), InputError, r"unknown dataset 'imagenet'; expected one of chairs, things, sintel, "
-                                        r"kitti, hd1k, folder, motorcycle, synthetic"),
+    (dict(name="imagenet"), InputError, r"^dataset must be one of chairs, things, sintel, kitti, hd1k, "
+                                        r"folder, motorcycle, synthetic, got 'imagenet'$"),
     (dict(name="sintel"), InputError, r"dataset 'sintel' needs --root, the folder holding it"),
-    (dict(name="sintel", root=".", split="val"), InputError, r"sintel: split must be one of \('train', 'test'\), "
-                                                             r"got 'val'"),
+    (dict(name="sintel", root=".", split="val"), InputError, r"^sintel: split must be 'train' or 'test', got 'val'$"),
     (dict(name="hd1k", root=".", split="train"), InputError, r"split applies to chairs, things, sintel, kitti, "
                                                              r"synthetic, not hd1k \(got 'train'\)"),
     (dict(name="kitti", root=".", pass_name="final"), InputError, r"pass_name applies to things, sintel, not kitti"),
-    (dict(name="things", root=".", pass_name="albedo"), InputError, r"things: pass_name must be one of "
-                                                                    r"\('clean', 'final', 'both'\), got 'albedo'"),
+    (dict(name="things", root=".", pass_name="albedo"), InputError, r"^things: pass_name must be one of clean, final, "
+                                                                    r"both, got 'albedo'$"),
     (dict(name="motorcycle", augmentor=lambda *a: a), InputError, r"the motorcycle pair .* takes no augmentor"),
 ], ids=["name", "root", "split", "no-split", "no-pass", "pass", "augmentor"])
 def test_build_errors(kwargs, error, match):
@@ -137,3 +135,24 @@ def test_cli_preview_and_eval_take_torchvision_roots(trees, tmp_path, capsys):
                  "--height", "32", "-o", str(out)]) == 0
     assert main(["eval", "--dataset", "hd1k", "--root", str(tv), "--split", "train", "--no-progress"]) == 2
     assert "split applies to chairs, things, sintel, kitti, synthetic, not hd1k" in capsys.readouterr().err
+
+
+def test_a_new_dataset_is_one_entry(tmp_path, monkeypatch):
+    """build has no per-name branches: an entry's own factory builds it, with the checked split and pass."""
+    seen = []
+
+    def factory(folder, split, pass_name, options):
+        seen.append((folder, split, pass_name, options.augmentor))
+        return ["sample"]
+
+    toy = registry.DatasetInfo("toy", "Toy", folders=("Toy",), markers=("toy.txt",), splits=("a", "b"),
+                               passes=("p",), protocol=registry.Protocol("b", "sintel", None), factory=factory)
+    monkeypatch.setitem(registry.DATASETS, "toy", toy)
+    (tmp_path / "Toy").mkdir()
+    (tmp_path / "Toy" / "toy.txt").write_text("")
+    assert registry.build("toy", tmp_path, augmentor=len) == ["sample"]
+    assert registry.build_dataset("toy", tmp_path) == ["sample"]  # the protocol's split
+    assert seen == [(tmp_path / "Toy", "a", "p", len), (tmp_path / "Toy", "b", "p", None)]
+    with pytest.raises(InputError, match="^toy: split must be 'a' or 'b', got 'c'$"):
+        registry.build("toy", tmp_path, split="c")
+    assert all(callable(info.factory) for info in registry.DATASETS.values())

@@ -284,6 +284,7 @@ def test_validation_split_is_disjoint_and_fixed():
     assert torch.equal(val[1][0], val_later[1][0])
 
 
+@pytest.mark.slow
 def test_dataloader_workers_yield_distinct_deterministic_samples():
     ds = SyntheticFlowDataset(4, size=(32, 48), seed=9)
     loader = DataLoader(ds, batch_size=1, num_workers=2, shuffle=False)
@@ -315,7 +316,7 @@ def test_dataloader_workers_yield_distinct_deterministic_samples():
     (lambda: generate_pair(0, (8, 96)), r"size must be \(height, width\) integers >= 16, got \(8, 96\)"),
     (lambda: generate_pair(-1, SIZE), r"rng_or_seed must be .* got -1"),
     (lambda: generate_pair(0, SIZE, config={}), r"config must be a SyntheticConfig, got dict"),
-    (lambda: SyntheticFlowDataset(4, split="test"), r"split must be one of \('train', 'val'\), got 'test'"),
+    (lambda: SyntheticFlowDataset(4, split="test"), r"^SyntheticFlowDataset split must be 'train' or 'val', got 'test'$"),
     (lambda: SyntheticFlowDataset(4, seed=-2), r"seed must be an integer >= 0, got -2"),
     (lambda: SyntheticFlowDataset(4).set_epoch(-1), r"epoch must be an integer >= 0, got -1"),
     (lambda: SyntheticFlowDataset(4, augmentor=3), r"augmentor must be callable or None, got int"),

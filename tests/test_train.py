@@ -14,14 +14,14 @@ from pathlib import Path
 import pytest
 import torch
 
-from neuflow import neuflow_test
-from neuflow.checkpoint import load_model
+from neuflow.models import neuflow_test
+from neuflow.builders import load_model
 from neuflow.errors import CheckpointError, FileFormatError, InputError, MissingFileError
 from neuflow.train import fit, flow_loss, load_config, lr_factor
 from neuflow.train.loss import matching_loss
 from neuflow.train.config import ScheduleConfig, apply_overrides, config_to_dict
 from neuflow.train.data import StepSampler, build_train_dataset
-from neuflow.train.export import export_weights
+from neuflow.train.weights import export_weights
 from neuflow.train.state import load_training_checkpoint, resolve_resume
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -155,6 +155,7 @@ def test_faulty_samples_are_skipped_only_when_asked(capsys):
 
 
 # ----------------------------------------------------------------------------- fit
+@pytest.mark.slow
 def test_overfit_one_batch(tmp_path):
     cfg = tiny(tmp_path, "data.length=2", "data.crop=[32,48]", "max_steps=100", "optim.lr=1e-2",
                "optim.weight_decay=0", "schedule.kind=constant", "val.every=1000", "checkpoint_every=1000",
@@ -164,6 +165,7 @@ def test_overfit_one_batch(tmp_path):
     assert last < first / 4, (first, last)  # measured: about 24 -> 3.6
 
 
+@pytest.mark.slow
 def test_auxiliary_s16_loss_adds_two_terms(tmp_path):
     base = ["data.length=2", "data.crop=[32,48]", "max_steps=2", "val.every=1000", "checkpoint_every=1000",
             "precision=fp32", "schedule.kind=constant"]
@@ -190,6 +192,7 @@ def test_matching_loss_is_zero_for_a_sharp_right_match_and_large_for_a_wrong_one
     assert float(matching_loss(f0, f1, flow, valid * 0)) == 0.0
 
 
+@pytest.mark.slow
 def test_fit_with_matching_loss_logs_it(tmp_path):
     base = ["data.length=2", "data.crop=[64,96]", "max_steps=2", "val.every=1000", "checkpoint_every=1000",
             "precision=fp32", "schedule.kind=constant", "log.every=1"]
@@ -200,6 +203,7 @@ def test_fit_with_matching_loss_logs_it(tmp_path):
     assert all(r["match_loss"] > 0 for r in rows if r["kind"] == "train")
 
 
+@pytest.mark.slow
 def test_resume_continues_exactly(tmp_path):
     extra = ["max_steps=6", "val.every=3", "checkpoint_every=2", "precision=bf16"]
     whole = fit(tiny(tmp_path, *extra, name="whole"))
@@ -216,6 +220,7 @@ def test_resume_continues_exactly(tmp_path):
     assert [r["step"] for r in rows if r["kind"] == "train"] == [1, 2, 3, 4, 5, 6]
 
 
+@pytest.mark.slow
 def test_checkpoints_content_rotation_and_best(tmp_path):
     result = fit(tiny(tmp_path, "max_steps=5", "val.every=2", "checkpoint_every=1", "keep_last=2",
                       "log.tensorboard=true"))
@@ -235,6 +240,7 @@ def test_checkpoints_content_rotation_and_best(tmp_path):
     assert not list(ckpts.glob(".*tmp*"))  # atomic writes leave no temporaries
 
 
+@pytest.mark.slow
 def test_tensorboard_missing_degrades_with_a_note(tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)  # import raises ImportError
     fit(tiny(tmp_path, "max_steps=1", "log.tensorboard=true"))
@@ -242,6 +248,7 @@ def test_tensorboard_missing_degrades_with_a_note(tmp_path, monkeypatch, capsys)
     assert (tmp_path / "run/log.jsonl").is_file() and not (tmp_path / "run/tb").exists()
 
 
+@pytest.mark.slow
 def test_init_from_official_style_weights_and_errors(tmp_path):
     torch.manual_seed(5)
     donor = neuflow_test()
@@ -269,6 +276,7 @@ def test_precision_and_batchnorm_checks(tmp_path):
         fit(tiny(tmp_path, "model.batch_norm=sync", "device=cpu"))
 
 
+@pytest.mark.slow
 def test_export_weights_and_card(tmp_path):
     result = fit(tiny(tmp_path, "max_steps=2", "val.every=2"))
     meta = export_weights(result.checkpoint, tmp_path / "w.pt", card=tmp_path / "w.md")
@@ -282,6 +290,7 @@ def test_export_weights_and_card(tmp_path):
     assert "| loss | L1 on [bilinear 1/8, convex] flows, weights [0.2, 1.0] |" in card
 
 
+@pytest.mark.slow
 def test_cli_sigterm_saves_a_checkpoint_and_resume_from_it(tmp_path):
     args = [sys.executable, "-m", "neuflow.cli", "train", "--config", str(CONFIGS / "synthetic.yaml"),
             *[a for o in TINY for a in ("--set", o)], "--set", f"out_dir={tmp_path / 'run'}",
@@ -350,6 +359,7 @@ def test_custom_mixture_builds_from_fake_trees(tmp_path):
         load_config(None, ["data.source=mixture", "data.mixture=[{dataset: imagenet}]"])
 
 
+@pytest.mark.slow
 def test_resume_is_exact_with_augmented_stage_data(tmp_path):
     root = _fake_trees(tmp_path)
     extra = [f"data.root={root}", "data.source=chairs", "data.crop=[32,40]", "max_steps=4", "val.sets=[]",
@@ -360,6 +370,7 @@ def test_resume_is_exact_with_augmented_stage_data(tmp_path):
     assert whole.losses == part1.losses + part2.losses
 
 
+@pytest.mark.slow
 def test_resume_with_another_best_metric_starts_a_new_best(tmp_path):
     fit(tiny(tmp_path, "max_steps=2", "val.every=2"))
     fit(tiny(tmp_path, "max_steps=4", "val.every=2", "val.best=synthetic/outlier_3px"), resume="auto")

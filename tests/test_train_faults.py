@@ -76,6 +76,7 @@ def whole(tmp_path_factory):
     return fit(tiny(tmp_path_factory.mktemp("whole") / "run"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0])
 def test_sigkill_at_a_random_moment_then_resume_gives_the_same_losses(whole, tmp_path, seed):
     run_dir = tmp_path / "run"
@@ -107,6 +108,7 @@ def test_sigkill_at_a_random_moment_then_resume_gives_the_same_losses(whole, tmp
     assert all(n.startswith(("step_", ".")) or n == "best.pt" for n in names), names
 
 
+@pytest.mark.slow
 def test_sigint_saves_a_checkpoint_before_exiting(tmp_path):
     run_dir = tmp_path / "run"
     proc = start_cli_run(run_dir)
@@ -160,6 +162,7 @@ except NeuFlowError as exc:
 """
 
 
+@pytest.mark.slow
 def test_failing_sample_in_a_worker_reports_its_path_in_one_line(tmp_path):
     """A worker process raises on one sample: the run stops (no hang) with that sample's one-line error."""
     proc = subprocess.run([sys.executable, "-c", _WORKER_CHILD, str(CONFIGS / "synthetic.yaml"), *RUN,

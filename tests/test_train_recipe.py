@@ -14,11 +14,11 @@ from neuflow.errors import InputError
 from neuflow.models.attention import attention
 from neuflow.models.matching import global_correlation_softmax
 from neuflow.train import fit, load_config
-from neuflow.train.export import export_weights
+from neuflow.train.weights import export_weights
 from neuflow.train.fit import WeightAverage, resolve_train_precision
 from neuflow.train.state import load_training_checkpoint
 from neuflow.train.validate import selection_score
-from neuflow import neuflow_test
+from neuflow.models import neuflow_test
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["model.variant=neuflow_test", "data.crop=[32,48]", "data.batch_size=2", "data.num_workers=0",
@@ -52,6 +52,7 @@ def test_bf16_on_an_emulating_cpu_warns_once_with_the_reason(monkeypatch):
         resolve_train_precision("bf16", torch.device("cpu"))
 
 
+@pytest.mark.slow
 def test_the_log_records_cpu_and_precision(tmp_path):
     fit(tiny(tmp_path, "max_steps=1", "val.every=1000", "precision=auto"))
     start = json.loads((tmp_path / "run/log.jsonl").read_text().splitlines()[0])
@@ -73,6 +74,7 @@ def test_weight_average_is_the_exponential_average_of_the_states():
     assert not averaged.training and torch.allclose(averaged.state_dict()[name], first[name] + 0.25)
 
 
+@pytest.mark.slow
 def test_ema_run_validates_checkpoints_and_exports_the_average(tmp_path):
     result = fit(tiny(tmp_path, "max_steps=4", "val.every=2", "checkpoint_every=2", "optim.lr=1e-2",
                       "optim.ema_decay=0.5"))

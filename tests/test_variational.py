@@ -209,7 +209,7 @@ def test_stream_refines_like_pairs(model, frames):
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 def test_cuda_inputs_come_back_on_cuda(frames):
     torch.manual_seed(0)
-    model = neuflow.neuflow_test().cuda().eval()
+    model = neuflow.models.neuflow_test().cuda().eval()
     batched = [torch.from_numpy(x).permute(2, 0, 1).float().unsqueeze(0).cuda() for x in frames]
     out = estimate_flow(*batched, model=model, precision="fp32", refine="variational", return_tensor=True)
     assert out.device.type == "cuda" and out.dtype == torch.float32
@@ -225,14 +225,15 @@ def test_auto_follows_the_registry_entry_of_the_weights():
     want = VariationalParams() if WEIGHTS["synthetic"].refine == "variational" else None
     assert resolve_refine("auto", model) == want
     assert resolve_refine("auto", None) is None and default_refine("no such weights") == "none"
-    assert neuflow.neuflow_test().__dict__.get("weights_name") is None
+    assert neuflow.models.neuflow_test().__dict__.get("weights_name") is None
 
 
 def test_registry_names_and_refine_settings(tmp_path):
     assert registry_name("things") == "things" and registry_name(tmp_path / "mine.pt") is None
     assert all(w.refine in ("none", "variational") for w in WEIGHTS.values())
-    with pytest.raises(InputError, match="WeightsInfo x refine must be one of none, variational, got 'fast'"):
-        WeightsInfo(name="x", file_name="x.pt", base_url=None, training_data="", license="", refine="fast")
+    with pytest.raises(InputError, match="WeightsInfo x: refine must be 'none' or 'variational', got 'fast'"):
+        WeightsInfo(name="x", file_name="x.pt", base_url=None, builder="neuflow_v1", num_params=1, training_data="",
+                    license="", refine="fast")
 
 
 # ----------------------------------------------------------------------------- bad input: one line each

@@ -2,7 +2,11 @@
 
 Example:
     >>> import neuflow
-    >>> flow = neuflow.estimate_flow(frame0, frame1)   # doctest: +SKIP  (H x W x 3 uint8 -> H x W x 2)
+    >>> flow = neuflow.estimate_flow(frame0, frame1)  # doctest: +SKIP
+    >>> # frames: H x W x 3 uint8 RGB; flow: H x W x 2 float32, in pixels
+    >>> model = neuflow.neuflow_v1(weights=neuflow.NeuFlowWeights.DEFAULT)  # the torchvision-style builder
+    >>> neuflow.list_models(), neuflow.list_weights()
+    (['neuflow_v1', 'neuflow_test'], ['things', 'sintel', 'synthetic'])
 
 The public names are imported on first use (PEP 562), so that ``import neuflow`` and
 ``neuflow --version`` do not pay for importing PyTorch (1.5-3 s on a 2-core machine).
@@ -23,32 +27,34 @@ _limits.limit_opencv()  # before anything imports cv2: OpenCV reads its pixel li
 _PUBLIC = {
     "FlowStream": "api", "estimate_flow": "api", "warm_up": "api",
     "clear_backend_cache": "backends",
-    "load_model": "checkpoint",
-    "CheckpointError": "errors", "ExportError": "errors", "FileFormatError": "errors", "InputError": "errors",
-    "MissingDependencyError": "errors", "MissingFileError": "errors", "NeuFlowError": "errors",
-    "OutputError": "errors",
+    "get_model": "builders", "list_models": "builders", "load_model": "builders", "neuflow_v1": "builders",
+    "CheckpointError": "errors", "DownloadError": "errors", "ExportError": "errors", "FileFormatError": "errors",
+    "InputError": "errors", "MissingDependencyError": "errors", "MissingFileError": "errors",
+    "NeuFlowError": "errors", "OutputError": "errors", "TrainingError": "errors",
     "read_flow": "io", "read_image": "io", "write_flow": "io",
-    "FrameFeatures": "models", "NeuFlow": "models", "Padding": "models", "neuflow_test": "models",
-    "neuflow_v1": "models",
+    "NeuFlow": "models",
+    "NeuFlowWeights": "pretrained", "list_weights": "pretrained",
     "flow_to_color": "viz",
     "VariationalParams": "variational", "refine_flow": "variational",
 }
 
 __all__ = [
-    "CheckpointError", "ExportError", "FileFormatError", "FlowStream", "FrameFeatures", "InputError",
-    "MissingDependencyError", "MissingFileError", "NeuFlow", "NeuFlowError", "OutputError", "Padding", "__version__",
-    "estimate_flow", "flow_to_color", "load_model", "neuflow_test", "neuflow_v1", "read_flow", "read_image",
-    "warm_up", "write_flow", "clear_backend_cache", "VariationalParams", "refine_flow",
+    "CheckpointError", "DownloadError", "ExportError", "FileFormatError", "FlowStream", "InputError",
+    "MissingDependencyError", "MissingFileError", "NeuFlow", "NeuFlowError", "NeuFlowWeights", "OutputError",
+    "TrainingError", "__version__", "clear_backend_cache", "estimate_flow", "flow_to_color", "get_model",
+    "list_models", "list_weights", "load_model", "neuflow_v1", "read_flow", "read_image", "refine_flow",
+    "VariationalParams", "warm_up", "write_flow",
 ]
 
 if TYPE_CHECKING:  # what the lazy names are, for type checkers and editors
     from .api import FlowStream, estimate_flow, warm_up
     from .backends import clear_backend_cache
-    from .checkpoint import load_model
-    from .errors import (CheckpointError, ExportError, FileFormatError, InputError, MissingDependencyError,
-                         MissingFileError, NeuFlowError, OutputError)
+    from .builders import get_model, list_models, load_model, neuflow_v1
+    from .errors import (CheckpointError, DownloadError, ExportError, FileFormatError, InputError,
+                         MissingDependencyError, MissingFileError, NeuFlowError, OutputError, TrainingError)
     from .io import read_flow, read_image, write_flow
-    from .models import FrameFeatures, NeuFlow, Padding, neuflow_test, neuflow_v1
+    from .models import NeuFlow
+    from .pretrained import NeuFlowWeights, list_weights
     from .variational import VariationalParams, refine_flow
     from .viz import flow_to_color
 

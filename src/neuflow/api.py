@@ -7,10 +7,10 @@ as NumPy ``float32 [H, W, 2]`` in pixels of the input image (channel 0 = x, 1 = 
 
 from __future__ import annotations
 
-import functools
 import math
 import os
 import threading
+import warnings
 from typing import Any, Sequence
 
 import numpy as np
@@ -20,10 +20,10 @@ from torch import Tensor
 
 from ._checks import resized_size
 from ._memory import available_bytes, gib, inference_bytes
-from .backends import FlowBackend, cached_backend, check_output, open_backend
+from .backends import FlowBackend, check_output, open_backend
 from .errors import InputError
-from .models import FrameFeatures, Padding
-from .options import BACKENDS, FLOW_OUTPUTS, PADDINGS, PRECISIONS, FlowOutput, Precision, Refine, check_choice
+from .models import FrameFeatures
+from .options import PADDINGS, Backend, FlowOutput, Precision, Refine, check_choice
 from .variational import VariationalParams, gray_images, refine_batch, resolve_refine
 
 __all__ = ["FlowStream", "estimate_flow", "resized_size", "to_image_tensor", "warm_up"]
@@ -76,15 +76,15 @@ def check_value_range(value_range: Any) -> tuple[float, float] | None:
 
 
 def _check_values(name: str, image: Tensor, was_float: bool, value_range: tuple[float, float] | None) -> None:
-    """Refuse NaN/inf, and float images outside the value range (0..255 unless ``value_range`` says)."""
-    if not bool(torch.isfinite(image.sum())):
-        raise InputError(f"{name} contains NaN or infinite values")
-    if not was_float:
+    """Refuse float images with NaN/inf or outside the value range (0..255 unless ``value_range`` says)."""
+    if not was_float:  # uint8: always finite, always 0..255
         if value_range is not None and value_range != (0.0, 255.0):
             raise InputError(f"{name} is a uint8 image (values 0..255); value_range={value_range} is for float "
                              "images only: leave it out")
         return
     low_v, high_v = (float(v) for v in torch.aminmax(image))
+    if not (math.isfinite(low_v) and math.isfinite(high_v)):  # NaN and inf reach the extremes
+        raise InputError(f"{name} contains NaN or infinite values")
     if value_range is None:
         if 0.0 < high_v <= 1.0 and low_v >= 0.0:
             raise InputError(f"{name} is a float image with values in 0..1 (max {high_v:.3g}), but NeuFlow takes 0..255; "
@@ -117,23 +117,16 @@ class _Runner:
 
     def __init__(self, model: Any, weights: str | os.PathLike | None, device: str | torch.device | None,
                  precision: Precision, output: FlowOutput, max_side: int | None, scale: float | None,
-                 padding: str, backend: str = "torch", value_range: Any = None, lazy_openvino: bool = False,
+                 padding: str, backend: Backend, value_range: Any = None,
                  refine: Refine | VariationalParams = "none") -> None:
         self.value_range = check_value_range(value_range)
-        check_choice("precision", precision, PRECISIONS)
-        check_choice("output", output, FLOW_OUTPUTS)
-        check_choice("padding", padding, PADDINGS)
-        check_choice("backend", backend, BACKENDS)
+        check_choice("padding", padding, PADDINGS)  # an ONNX backend ignores it: checked here
         resized_size(1024, 1024, max_side=max_side, scale=scale)  # validate the options early
         resolve_refine(refine)  # checked before any model is loaded
-        if model is not None and weights is not None:
-            raise InputError("give model or weights, not both")
-        # loaded, prepared and compiled models are kept between calls (neuflow.backends.cache)
-        build = functools.partial(open_backend, lazy_openvino=lazy_openvino)
-        tag = "lazy" if lazy_openvino and backend == "auto" else ""
-        self.backend: FlowBackend = cached_backend(build, model, weights=weights, backend=backend, device=device,
-                                                   precision=precision, tag=tag)
-        self._model = model  # the cache holds a caller's model weakly: a FlowStream keeps it alive
+        # weights loaded by name or path are kept between calls (neuflow.backends.cache); a caller's model
+        # runs as is (or as a converted copy) through a backend built for this call
+        self.backend: FlowBackend = open_backend(model, weights=weights, backend=backend, device=device,
+                                                 precision=precision, cache=True)
         check_output(self.backend, output)
         self.device = self.backend.device
         self.output, self.max_side, self.scale, self.padding = output, max_side, scale, padding
@@ -179,11 +172,9 @@ class _Runner:
         """The backend's output list -> the flow ``[N, 2, h, w]`` in pixels at network size."""
         if self.output == "full":
             return flows[-1]
-        # 's8': skip the convex upsampler; bilinear x8 as the official train-mode path, then crop.
-        factor = self.backend.network.config["upsample_factor"] if self.backend.network is not None else 8
-        up = factor * F.interpolate(flows[-1].float(), scale_factor=float(factor), mode="bilinear",
-                                    align_corners=True)
-        return Padding.for_size(height, width, mode=self.padding).crop(up)
+        # 's8': skip the convex upsampler; the network's bilinear x8 (its train-mode path), then crop
+        net = self.backend.network  # a NeuFlow: only the torch and openvino backends give "s8"
+        return net.upsample_bilinear(flows[-1].float(), net.padding_for(height, width, self.padding))
 
     def pair_flow(self, x0: Tensor, x1: Tensor) -> Tensor:
         """Flow ``[N, 2, h, w]`` for a batch of pairs at network size."""
@@ -202,7 +193,7 @@ class _Runner:
 def estimate_flow(img0: Any, img1: Any, *, model: Any = None, weights: str | os.PathLike | None = None,
                   device: str | torch.device | None = None, precision: Precision = "auto",
                   output: FlowOutput = "full", max_side: int | None = None, scale: float | None = None,
-                  padding: str = "sintel", backend: str = "auto", return_tensor: bool = False,
+                  padding: str = "sintel", backend: Backend = "auto", return_tensor: bool = False,
                   value_range: tuple[float, float] | None = None,
                   refine: Refine | VariationalParams = "auto") -> np.ndarray | Tensor:
     """Optical flow from ``img0`` to ``img1``.
@@ -212,12 +203,17 @@ def estimate_flow(img0: Any, img1: Any, *, model: Any = None, weights: str | os.
             tensors ``[3, H, W]`` / ``[1, 3, H, W]`` with values 0..255; same size, at least 32x32.
             Float images in 0..1 (torchvision's ``ToTensor``, ptlflow) are refused unless
             ``value_range=(0, 1)`` says so: they would give wrong flow silently.
-        model: a loaded :class:`~neuflow.NeuFlow` (never changed: one in train mode is run as an
-            eval-mode copy, so threads may share a model), or a ready backend
-            (:class:`~neuflow.backends.FlowBackend`: an ``OpenVinoFlowModel``, an ``OnnxFlowModel``,
-            a ``TorchBackend``), which is run as built. Pass one when calling repeatedly; None
-            loads ``weights``. Loaded, cast and compiled models are cached between calls
-            (:mod:`neuflow.backends.cache`), so a loop pays only the network.
+        model: a loaded :class:`~neuflow.NeuFlow`, or a ready backend
+            (:class:`~neuflow.backends.FlowBackend`, from :func:`~neuflow.backends.open_backend`:
+            PyTorch in a precision, OpenVINO, ONNX Runtime), which is run as built; None loads
+            ``weights``. A NeuFlow is never changed, and nothing of it is kept between calls: each
+            call runs it as is when its weights already are in the precision on the device (one in
+            train mode as an eval-mode copy, so threads may share a model), else as a converted copy
+            made for that call (for NeuFlow v1 in bf16 on one Sapphire Rapids core about 60 ms more
+            per call). For a loop, build the backend once (``open_backend(model)``: weights cast
+            once; OpenVINO compiled once) and pass it. Weights loaded by name or path are cached
+            between calls (:mod:`neuflow.backends.cache`), so a loop with ``weights=`` pays only the
+            network.
         weights: checkpoint path or registry name (``"things"``, ``"sintel"``, ``"synthetic"``;
             :mod:`neuflow.pretrained`) for a model loaded on the fly; None = the bundled default weights.
         device: where to run; default: the model's device, or cuda when available for a new model.
@@ -225,20 +221,18 @@ def estimate_flow(img0: Any, img1: Any, *, model: Any = None, weights: str | os.
             AMX/AVX512-BF16, fp16 on CUDA, else fp32), ``"fp32"``, ``"bf16"``, ``"fp16"`` (CUDA) or
             ``"int8"`` (OpenVINO on the CPU, post-training quantization: :mod:`neuflow.backends.int8`);
             see :mod:`neuflow.precision` (``"bf16"`` on a CPU that only emulates it warns once:
-            it is several times slower than fp32 there). A model whose weights are in another dtype
-            or on another device is run as a converted copy (the given model is not changed).
+            it is several times slower than fp32 there).
         output: ``"full"`` (convex upsampling, the model's output) or ``"s8"`` (the 1/8 flow
             upsampled bilinearly: faster, blurrier edges). Both return the input resolution.
         max_side: shrink the images so that the longer side is at most this before the network
             (the flow is resized back and its vectors rescaled).
         scale: resize the images by this factor instead (e.g. 0.5).
         padding: ``"sintel"`` (even) or ``"kitti"`` (bottom) padding to a multiple of 16.
-        backend: ``"auto"`` (default): on a CPU with OpenVINO installed, PyTorch for the first
-            calls of a size and OpenVINO from its 50th call on (the call that compiles it takes a few
-            seconds; see :mod:`neuflow.backends.switching` and :func:`warm_up`), else PyTorch;
-            ``"torch"``; ``"openvino"`` (the network compiled by OpenVINO, CPU only: the fastest CPU
-            path, each new input size compiled on its first call; see :mod:`neuflow.backends.openvino`);
-            ``"onnxruntime"`` needs ``model=OnnxFlowModel(...)``. Ignored for a ready backend.
+        backend: ``"auto"`` (default): PyTorch (OpenVINO for ``precision="int8"``); ``"torch"``;
+            ``"openvino"`` (the network compiled by OpenVINO, CPU only: the fastest CPU path, each new
+            input size compiled on its first call, a few seconds, or at once by :func:`warm_up`;
+            see :mod:`neuflow.backends.openvino`); ``"onnxruntime"`` needs ``model=open_backend(onnx=FILE)``.
+            Ignored for a ready backend.
         return_tensor: return a float32 tensor ``[2, H, W]`` (``[1, 2, H, W]`` for 4-d input
             tensors) on ``img0``'s device (the CPU for NumPy input) instead of a NumPy array: the
             torchvision layout, with no copy to the host for GPU pipelines.
@@ -261,12 +255,16 @@ def estimate_flow(img0: Any, img1: Any, *, model: Any = None, weights: str | os.
     Example:
         >>> import neuflow, numpy as np
         >>> img0 = np.random.randint(0, 255, (64, 96, 3), np.uint8)
-        >>> flow = estimate_flow(img0, np.roll(img0, 2, axis=1), model=neuflow.neuflow_test(), device="cpu")
+        >>> flow = estimate_flow(img0, np.roll(img0, 2, axis=1), model=neuflow.models.neuflow_test(), device="cpu")
         >>> flow.shape, flow.dtype
         ((64, 96, 2), dtype('float32'))
     """
     runner = _Runner(model, weights, device, precision, output, max_side, scale, padding, backend, value_range,
-                     lazy_openvino=True, refine=refine)
+                     refine=refine)
+    if runner.backend.name == "openvino" and isinstance(model, torch.nn.Module):
+        warnings.warn("estimate_flow compiles the given model with OpenVINO for this call only; for repeated calls "
+                      "build the backend once, backend = neuflow.backends.open_backend(model, backend='openvino'), "
+                      "and pass model=backend", UserWarning, stacklevel=2)
     x, size, gray = runner.prepare([img0, img1], ["img0", "img1"])
     with torch.inference_mode():
         flow = runner.refined(runner.pair_flow(x[:1], x[1:]), size, gray)
@@ -279,27 +277,34 @@ def estimate_flow(img0: Any, img1: Any, *, model: Any = None, weights: str | os.
 
 def warm_up(height: int, width: int, *, model: Any = None, weights: str | os.PathLike | None = None,
             device: str | torch.device | None = None, precision: Precision = "auto", output: FlowOutput = "full",
-            padding: str = "sintel", backend: str = "auto") -> str:
+            padding: str = "sintel", backend: Backend = "auto") -> str:
     """Pay the first-call costs of :func:`estimate_flow` for ``height x width`` images now.
 
-    Loads (and casts) the model into the cache and, where ``estimate_flow`` would switch to OpenVINO
-    later (``backend="auto"`` on a CPU with OpenVINO) or runs it (``"openvino"``), compiles the size,
-    so that the next calls with the same arguments pay only the network. The size is the network's
+    Loads (and casts) the weights into the cache, or takes the ready backend ``model``, and runs one
+    pair of the size on it: with ``backend="openvino"`` that compiles the size (a few seconds), so
+    that the next calls with the same arguments pay only the network. The size is the network's
     input size (after any ``max_side`` / ``scale`` resize).
+
+    Args: as :func:`estimate_flow`; ``model`` must be a ready backend
+        (:func:`~neuflow.backends.open_backend`), since a NeuFlow passed to :func:`estimate_flow`
+        is not kept between calls.
 
     Returns:
         the name of the backend the next calls run (``"torch"``, ``"openvino"``...).
+
+    Example:
+        >>> warm_up(64, 96, weights="synthetic", device="cpu", backend="torch")  # doctest: +SKIP
+        'torch'
     """
-    runner = _Runner(model, weights, device, precision, output, None, None, padding, backend, None,
-                     lazy_openvino=True)
-    backend_ = runner.backend
-    shape = (1, 3, height, width)
-    if hasattr(backend_, "warm_up"):
-        return "openvino" if backend_.warm_up(shape, output=output, padding=padding) else backend_.torch.name
-    zeros = torch.zeros(shape, device=runner.device)
+    if isinstance(model, torch.nn.Module):
+        raise InputError("warm_up prepares what estimate_flow keeps: weights loaded by name or path, or a ready "
+                         "backend; for your model build the backend once, backend = neuflow.backends.open_backend("
+                         "model, ...), then warm_up(h, w, model=backend) and estimate_flow(..., model=backend)")
+    runner = _Runner(model, weights, device, precision, output, None, None, padding, backend, None)
+    zeros = torch.zeros((1, 3, height, width), device=runner.device)
     with torch.inference_mode():
-        backend_.pair(zeros, zeros, output=output, padding=padding)
-    return backend_.name
+        runner.backend.pair(zeros, zeros, output=output, padding=padding)
+    return runner.backend.name
 
 
 def _cat_features(parts: Sequence[FrameFeatures]) -> FrameFeatures:
@@ -333,7 +338,7 @@ class FlowStream:
 
     Example:
         >>> import neuflow, numpy as np
-        >>> stream = FlowStream(neuflow.neuflow_test(), device="cpu")
+        >>> stream = FlowStream(neuflow.models.neuflow_test(), device="cpu")
         >>> frame = np.random.randint(0, 255, (64, 96, 3), np.uint8)
         >>> stream.push(frame) is None                  # no previous frame yet
         True
@@ -344,7 +349,7 @@ class FlowStream:
     def __init__(self, model: Any = None, *, weights: str | os.PathLike | None = None,
                  device: str | torch.device | None = None, precision: Precision = "auto",
                  output: FlowOutput = "full", max_side: int | None = None, scale: float | None = None,
-                 padding: str = "sintel", backend: str = "torch",
+                 padding: str = "sintel", backend: Backend = "auto",
                  value_range: tuple[float, float] | None = None,
                  refine: Refine | VariationalParams = "auto") -> None:
         self._runner = _Runner(model, weights, device, precision, output, max_side, scale, padding, backend,

@@ -1,6 +1,8 @@
-"""Loading and saving NeuFlow weights.
+"""Loading and saving NeuFlow weight files: the one loader, and every check a file goes through.
 
-One loader accepts:
+This module reads files by path only; a weights *name* (``"things"``...) is resolved into a path
+by :mod:`neuflow.pretrained`, and :func:`neuflow.load_model` puts the two together. One loader,
+:func:`read_checkpoint`, accepts:
 
 * official NeuFlow v1 files (``{'model': state_dict}``, e.g. ``neuflow_things.pth``),
 * a bare state dict,
@@ -8,16 +10,16 @@ One loader accepts:
   ``'format': 'neuflow'``, ``'model_config'``, ``'meta'``...),
 * state dicts saved from a DistributedDataParallel wrapper (``module.`` prefixes), ``torch.compile``
   or a Lightning module holding the network (``model.`` ...), and ptlflow's NeuFlow checkpoints
-  (``{'state_dict': ..., 'hyper_parameters': ...}``): see :func:`neuflow.pretrained.official_keys`,
-* a registry name instead of a path (``"things"``, ``"sintel"``, ``"synthetic"``; see
-  :mod:`neuflow.pretrained`).
+  (``{'state_dict': ..., 'hyper_parameters': ...}``): see :func:`official_keys`.
 
 Files are always read with ``torch.load(..., weights_only=True)``, so loading never runs code
 from the file. Before that, the sizes a zip checkpoint's entries declare are checked (at most
 :data:`MAX_INFLATION` times the file's size: ``torch.save`` stores them uncompressed); after it,
 every state-dict value must be a tensor and every floating-point weight finite, and a
 ``model_config`` is checked (types and ranges, :data:`MODEL_CONFIG_RANGES`, then its shapes on
-the meta device against the state dict) before the network is built.
+the meta device against the state dict) before the network is built. :func:`load_file` is all of
+that plus a strict load; ``neuflow weights fetch`` verifies a download with it, so a file the
+fetch accepts is one every load accepts.
 """
 
 from __future__ import annotations
@@ -26,7 +28,6 @@ import argparse
 import contextlib
 import io
 import os
-from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -36,35 +37,37 @@ from torch import Tensor
 from ._bounded import short_repr
 from ._fileio import atomic_path
 from ._torchfile import MAX_INFLATION, check_archive, check_state  # noqa: F401 (MAX_INFLATION: re-exported)
-from .errors import CheckpointError, MissingFileError
+from .errors import CheckpointError, InputError, MissingFileError
 from .models import NeuFlow
-from .pretrained import official_keys, registry_name, resolve_weights
 
-#: Name of the weights bundled with the package (trained by this project on synthetic data).
-DEFAULT_WEIGHTS_NAME = "neuflow_synthetic_v1.pt"
 FORMAT = "neuflow"
 #: Allowed values of each NeuFlow constructor argument in a checkpoint's ``model_config`` (inclusive).
 MODEL_CONFIG_RANGES = {"feature_dim": (1, 512), "num_attention_layers": (0, 16), "ffn_expansion": (1, 16),
                        "refine_radius": (0, 16), "refine_width": (1, 512), "refine_layers": (0, 32),
                        "upsample_factor": (8, 8)}
-
-
-def default_weights_path() -> Path | None:
-    """Path of the bundled default weights, or None if this install has none."""
-    path = Path(str(resources.files("neuflow") / "weights" / DEFAULT_WEIGHTS_NAME))
-    return path if path.is_file() else None
+#: The official v1 top-level modules; keys under other first components carry a wrapper prefix.
+OFFICIAL_MODULES = ("backbone", "cross_attn_s16", "flow_attn_s16", "merge_s8", "refine_s8", "conv_s8", "upsample_s1")
 
 
 def read_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Read a checkpoint file into ``{'model': state_dict, ...metadata}`` (nothing is executed).
 
-    ``path`` may be a registry name (:func:`neuflow.pretrained.resolve_weights`).
+    The state dict's keys are in the official layout (:func:`official_keys`). A weights name is
+    not a path here: resolve it first (:func:`neuflow.pretrained.resolve_weights`).
 
     Raises:
-        MissingFileError: the file does not exist (or a registry name is not fetched yet).
-        CheckpointError: the file is not a PyTorch checkpoint, or holds no state dict.
+        MissingFileError: the file does not exist.
+        CheckpointError: the file is not a PyTorch checkpoint, holds no state dict, or a weight that
+            is not a tensor or not finite.
+
+    Example:
+        >>> from neuflow.pretrained import resolve_weights
+        >>> sorted(read_checkpoint(resolve_weights("synthetic")))
+        ['format', 'meta', 'model', 'model_config', 'version']
     """
-    path = resolve_weights(path)
+    if not isinstance(path, (str, os.PathLike)):
+        raise InputError(f"a checkpoint must be given as a path (str or os.PathLike), got {type(path).__name__}")
+    path = Path(path)
     if not path.is_file():
         raise MissingFileError(f"checkpoint not found: {path}")
     check_archive(path)
@@ -168,39 +171,17 @@ def load_state_dict_checked(model: torch.nn.Module, state: Mapping[str, Tensor],
     model.load_state_dict(state, strict=True)
 
 
-def load_model(weights: str | os.PathLike | None = None, *, device: str | torch.device = "cpu",
-               eval_mode: bool = True, download: bool = False) -> NeuFlow:
-    """Build a NeuFlow and load weights into it.
+def load_file(path: str | os.PathLike, *, map_location: str | torch.device = "cpu") -> NeuFlow:
+    """The NeuFlow in a weight file: :func:`read_checkpoint`, then the network its ``model_config``
+    describes (the official v1 dimensions when it has none), loaded strictly (in train mode, on
+    ``map_location``).
 
-    Args:
-        weights: a checkpoint path (official ``.pth``, project weights, training checkpoint or
-            ptlflow ``.ckpt``), a registry name (``"things"``, ``"sintel"``, ``"synthetic"``:
-            :mod:`neuflow.pretrained`), or None for the bundled default weights.
-        device: where to put the model.
-        eval_mode: return the model in eval mode.
-        download: fetch a registry file that is not cached yet (nothing downloads otherwise: a
-            name not fetched raises :class:`MissingFileError` naming ``neuflow weights fetch``).
-
-    The model remembers the registry entry its file is (``model.weights_name``: ``"synthetic"``...,
-    None for other files), so that ``refine="auto"`` (:func:`neuflow.estimate_flow`) runs the
-    stage the registry records for these weights (:attr:`neuflow.pretrained.WeightsInfo.refine`).
-
-    Example:
-        >>> model = load_model("things", download=True, device="cuda")  # doctest: +SKIP
-        >>> model = load_model("neuflow_things.pth")  # doctest: +SKIP
+    Raises:
+        MissingFileError, CheckpointError: as :func:`read_checkpoint`; CheckpointError also when the
+            weights do not fit the network (the message lists missing, unexpected and mis-shaped keys).
     """
-    if weights is None:
-        path = default_weights_path()
-        if path is None:
-            raise MissingFileError("this install has no bundled default weights; pass a checkpoint path "
-                                   "(--weights PATH on the command line)")
-        weights = path
-    weights = resolve_weights(weights, download=download)  # a registry name -> its file
-    ckpt = read_checkpoint(weights)
-    model = model_from_config(ckpt.get("model_config"), ckpt["model"], source=str(weights))
-    model.weights_name = registry_name(weights)  # kept by copies (deepcopy, backends.tracing.cpu_copy)
-    model.to(device)
-    return model.eval() if eval_mode else model
+    ckpt = read_checkpoint(path, map_location=map_location)
+    return model_from_config(ckpt.get("model_config"), ckpt["model"], source=str(path))
 
 
 def save_weights(path: str | os.PathLike, model: NeuFlow, *, model_config: Mapping[str, Any] | None = None,
@@ -218,3 +199,32 @@ def save_weights(path: str | os.PathLike, model: NeuFlow, *, model_config: Mappi
     torch.save(obj, buffer)
     with atomic_path(path) as tmp:
         tmp.write_bytes(buffer.getvalue())
+
+
+def official_keys(state: Mapping[str, Any]) -> dict[str, Any]:
+    """Map the key layouts of other tools onto the official v1 names (the values are not touched).
+
+    * ``DistributedDataParallel`` (``module.``), ``torch.compile`` (``_orig_mod.``) and
+      Lightning modules that hold the network as an attribute (``model.``, ``net.``...): prefixes
+      shared by every key are removed when official module names follow them (other keys are
+      left as they are, for the strict load to report).
+    * ptlflow's NeuFlow port names its modules and parameters as the official code
+      (``backbone.block1_1.conv1.weight``, ``cross_attn_s16.layers.0.q_proj.weight``...); its
+      Lightning checkpoints keep them under ``state_dict``, which
+      :func:`read_checkpoint` unwraps, so after this prefix rule they load as they are.
+
+    Example:
+        >>> list(official_keys({"model.module.conv_s8.conv1.weight": 0}))
+        ['conv_s8.conv1.weight']
+    """
+    keys = {str(k): v for k, v in state.items()}
+    stripped = keys
+    for _ in range(4):
+        heads = {k.split(".", 1)[0] for k in stripped}
+        if len(heads) != 1 or not all("." in k for k in stripped) or heads <= set(OFFICIAL_MODULES):
+            break
+        head = next(iter(heads))
+        stripped = {k[len(head) + 1:]: v for k, v in stripped.items()}
+        if any(k.split(".", 1)[0] in OFFICIAL_MODULES for k in stripped):
+            return stripped
+    return keys  # no wrapper prefix in front of official names: left for the strict load to report

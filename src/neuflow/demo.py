@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import checkpoint
+from . import builders, pretrained
 from .api import estimate_flow
 from .data.motorcycle import demo_pair
 from .errors import InputError
@@ -55,14 +55,14 @@ def run_demo(output: str | os.PathLike = "demo.png", *, weights: str | os.PathLi
         raise InputError(f"the demo picture must be a .png or .jpg file, got {output}")
     dev = resolve_device(device)
     notice = ""
-    if weights is None and checkpoint.default_weights_path() is None:
+    if weights is None and pretrained.default_weights_path() is None:
         torch.manual_seed(0)
         model = NeuFlow().to(dev).eval()
         notice = ("this install has no trained default weights yet (neuflow/weights/neuflow_synthetic_v1.pt); "
                   "the demo ran an UNTRAINED, randomly initialised network, so its flow is meaningless. "
                   "Pass --weights CHECKPOINT to use trained weights.")
     else:
-        model = checkpoint.load_model(weights, device=dev)
+        model = builders.load_model(weights, device=dev)
     params = resolve_refine(refine, model)
     img0, img1, gt, valid = demo_pair()
     flow = estimate_flow(img0, img1, model=model, refine="none")

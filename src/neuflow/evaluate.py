@@ -21,31 +21,29 @@ from typing import Any, Iterator, Sequence
 import torch
 import torch.nn.functional as F
 from torch import Tensor
-from torch.utils.data import Dataset
 from tqdm import tqdm
 
 from ._memory import available_bytes, gib, inference_bytes
-from .backends import FlowBackend, FlowFn, FunctionBackend, TorchBackend
-from .data import registry as _registry
+from .backends import FlowBackend, FlowFn, open_backend
+from .data.registry import PROTOCOLS, WithOcclusion, build_dataset  # noqa: F401 (re-exported)
 from .errors import InputError
 from .metrics import METRIC_NAMES, MetricAccumulator
-from .models import NeuFlow
-from .options import COMPUTE_PRECISIONS, PADDINGS, RESOLUTIONS, ComputePrecision, Refine, Resolution, check_choice
+from .models import NeuFlow, Padding
+from .options import PADDINGS, RESOLUTIONS, ComputePrecision, Refine, Resolution, check_choice
 from .variational import VariationalParams, gray_images, refine_batch, resolve_refine
 from .variational import describe as describe_refine
 
 
-def crop_to_multiple(x: Tensor, *, divisor: int = 16, padding: str = "sintel") -> Tensor:
-    """Crop ``[..., H, W]`` down to multiples of ``divisor``.
+def crop_to_multiple(x: Tensor, *, divisor: int = NeuFlow.output_stride, padding: str = "sintel") -> Tensor:
+    """Crop ``[..., H, W]`` down to multiples of ``divisor`` (:meth:`Padding.to_crop`: the rows and
+    columns go where padding would, evenly in "sintel" mode with the odd one at the bottom/right,
+    all rows at the bottom in "kitti" mode).
 
-    Rows are removed evenly from top and bottom (odd row at the bottom) in "sintel" mode and from
-    the bottom only in "kitti" mode; columns evenly from left and right in both.
+    Example:
+        >>> crop_to_multiple(torch.zeros(1, 436, 1024)).shape
+        torch.Size([1, 432, 1024])
     """
-    h, w = x.shape[-2:]
-    dh, dw = h % divisor, w % divisor
-    top = 0 if padding == "kitti" else dh // 2
-    left = dw // 2
-    return x[..., top:top + h - dh, left:left + w - dw]
+    return Padding.to_crop(x.shape[-2], x.shape[-1], mode=padding, divisor=divisor).crop(x)
 
 
 def downsample_flow_s8(flow: Tensor, valid: Tensor, *, factor: int = 8, min_valid_fraction: float = 0.5,
@@ -165,28 +163,32 @@ def _check_memory(backend: FlowBackend, i: int, dataset: Any, height: int, width
 
 @torch.inference_mode()
 def evaluate(model: NeuFlow | FlowBackend | FlowFn, dataset: Sequence, *, padding: str = "sintel",
-             max_flow: float | None = None, resolution: Resolution = "full", precision: ComputePrecision = "fp32",
+             max_flow: float | None = None, resolution: Resolution = "full",
+             precision: ComputePrecision | None = None,
              per_image: bool = False,
              progress: bool = True, s8_min_valid: float = 0.5, device: str | torch.device | None = None,
              refine: Refine | VariationalParams = "none") -> EvalResult:
     """Evaluate a model on every sample of ``dataset``.
 
     Args:
-        model: a :class:`~neuflow.NeuFlow` (evaluated in eval mode, where it is, under autocast
-            ``precision``), a ready :class:`~neuflow.backends.FlowBackend` (e.g. an
-            ``OpenVinoFlowModel``; run as built), or any callable ``(img0, img1) -> flow`` on
-            ``[1, 3, H, W]`` images (full resolution only).
+        model: a :class:`~neuflow.NeuFlow` (evaluated where it is, in eval mode, under autocast
+            ``precision``; the model itself is not changed: one in train mode runs as an eval-mode
+            copy), a ready :class:`~neuflow.backends.FlowBackend` (e.g. from
+            :func:`~neuflow.backends.open_backend`; run as built), or any callable ``(img0, img1) -> flow``
+            on ``[1, 3, H, W]`` images (full resolution only).
         dataset: yields ``(img0, img1, flow, valid)`` per the dataset contract (images float
             ``[3, H, W]`` 0..255, flow ``[2, H, W]``, valid ``[H, W]``), optionally with a fifth
             element, an occlusion mask ``[H, W]`` (true = occluded), which adds the noc/occ splits.
         padding: "sintel" (even) or "kitti" (bottom) padding, or cropping for ``resolution="s8"``.
         max_flow: count only pixels with ``|gt| < max_flow`` (full-resolution pixels; Things: 400).
         resolution: "full" or "s8" (the 1/8 protocol; errors in 1/8-resolution pixels).
-        precision: "fp32", or "bf16"/"fp16" autocast (for a NeuFlow; recorded in the settings).
+        precision: for a NeuFlow "fp32" (None, the default) or "bf16"/"fp16" autocast; for a ready
+            backend None or its own precision. Recorded in the settings.
         per_image: also return each sample's metrics, each with its ``"image"`` name (:func:`sample_name`).
         progress: show a progress bar (stderr).
         s8_min_valid: the 1/8 protocol's minimum fraction of valid pixels of a valid cell.
-        device: where a non-NeuFlow callable's inputs go (default cpu).
+        device: where a flow function's inputs go (default cpu); a NeuFlow runs where it is (None)
+            or as a float32 copy on this device.
         refine: the stage after the network (:mod:`neuflow.variational`), full resolution only:
             ``"none"`` (default: the network alone, as training validation wants), ``"variational"``,
             a :class:`~neuflow.variational.VariationalParams`, or ``"auto"`` (what the weights
@@ -206,15 +208,9 @@ def evaluate(model: NeuFlow | FlowBackend | FlowFn, dataset: Sequence, *, paddin
     """
     check_choice("resolution", resolution, RESOLUTIONS)
     check_choice("padding", padding, PADDINGS)
-    check_choice("precision", precision, COMPUTE_PRECISIONS)
     resolve_refine(refine)  # checked before anything runs
-    if isinstance(model, NeuFlow):
-        model.eval()
-        backend: FlowBackend = TorchBackend(model, precision=precision, cast="autocast")
-    elif isinstance(model, FlowBackend):
-        backend = model
-    else:
-        backend = FunctionBackend(model, device=device)
+    asked = precision or ("fp32" if isinstance(model, torch.nn.Module) else "auto")  # a ready backend: its own
+    backend = open_backend(model, backend="torch", device=device, precision=asked, cast="autocast")
     if resolution not in backend.outputs:
         raise InputError(f"resolution={resolution!r} needs a NeuFlow model (other methods have no 1/8 output)")
     params = resolve_refine(refine, backend.network)
@@ -256,58 +252,10 @@ def evaluate(model: NeuFlow | FlowBackend | FlowFn, dataset: Sequence, *, paddin
             raise InputError(f"{_describe(dataset, i)}: the prediction has shape {list(pred.shape)}, "
                              f"expected {list(flow.shape)}")
         acc.add(pred.float(), flow, valid, occlusion=occ)
-    settings = {"padding": padding, "max_flow": max_flow, "precision": precision, "resolution": resolution,
+    settings = {"padding": padding, "max_flow": max_flow, "precision": backend.precision, "resolution": resolution,
                 "refine": describe_refine(params)}
     if resolution == "s8":
         settings["s8_min_valid"] = s8_min_valid
     return EvalResult(metrics=acc.result(), resolution=resolution, n_images=len(acc.per_image),
                       per_image=[{"image": n, **m} for n, m in zip(names, acc.per_image)] if per_image else None,
                       settings=settings)
-
-
-# ---------------------------------------------------------------- datasets by name
-
-#: Evaluation protocol of each dataset name (spec 8): the registry's, re-exported.
-PROTOCOLS = _registry.PROTOCOLS
-
-
-class WithOcclusion(Dataset):
-    """Adds the occlusion mask as a fifth sample element, for datasets whose ``sample(i)`` returns a
-    dict with ``"occlusion"`` (e.g. :class:`~neuflow.data.synthetic.SyntheticFlowDataset`)."""
-
-    def __init__(self, dataset: Any) -> None:
-        self.dataset = dataset
-
-    def __len__(self) -> int:
-        return len(self.dataset)
-
-    def describe(self, index: int) -> Any:
-        return self.dataset.describe(index)
-
-    def __getitem__(self, index: int) -> tuple[Tensor, ...]:
-        s = self.dataset.sample(index)
-        img0, img1, flow = (torch.from_numpy(s[k]).permute(2, 0, 1).float().contiguous()
-                            for k in ("img0", "img1", "flow"))
-        return img0, img1, flow, torch.from_numpy(s["valid"]).float(), torch.from_numpy(s["occlusion"]).float()
-
-
-def build_dataset(name: str, root: str | Path | None = None, *, split: str | None = None,
-                  pass_name: str | None = None, kitti_flow: str = "flow_occ", scale: float = 1.0, count: int = 64,
-                  size: tuple[int, int] = (384, 512), seed: int = 0) -> Dataset:
-    """The evaluation dataset called ``name``: :func:`neuflow.data.registry.build` with its protocol's split.
-
-    Args:
-        name: chairs, things, sintel, kitti, hd1k, folder (need ``root``), motorcycle or synthetic.
-        root: the dataset's folder, or a folder holding it (``root/Sintel``, torchvision's
-            ``root/KittiFlow``...; see :func:`neuflow.data.registry.resolve_root`).
-        split: override the protocol's split.
-        pass_name: "clean" (default), "final" or "both" (Things, Sintel).
-        kitti_flow: "flow_occ" (all pixels) or "flow_noc" (non-occluded) for KITTI.
-        scale: Motorcycle resize factor.
-        count, size, seed: the synthetic split's number of pairs, (H, W) and seed; its samples
-            carry occlusion masks, so the noc/occ splits are reported.
-    """
-    info = _registry.dataset_info(name)
-    dataset = _registry.build(name, root, split or info.protocol.split, pass_name, kitti_flow=kitti_flow,
-                              scale=scale, count=count, size=size, seed=seed)
-    return WithOcclusion(dataset) if info.occlusion else dataset

@@ -1,5 +1,5 @@
 """ONNX export that proves itself. The file runs with ONNX Runtime through
-:class:`neuflow.backends.onnx.OnnxFlowModel` (also importable from here), e.g. in ``neuflow infer``.
+:class:`neuflow.backends.onnx.OnnxBackend` (also importable from here), e.g. in ``neuflow infer``.
 
 The exported graph has inputs ``img0``, ``img1`` (float32 ``[B, 3, H, W]``, RGB 0..255) and one
 output ``flow`` (float32 ``[B, 2, H, W]``, pixels). ``onnx`` and ``onnxruntime`` are optional
@@ -21,13 +21,14 @@ What does and does not export (torch 2.13):
 * The model's finiteness check of its inputs reads values, so it is skipped while the network is
   traced (:func:`neuflow._checks.is_tracing`); the shape checks become guards.
 * The model's own padding to a multiple of 16 is computed from the input's size
-  (``Padding.for_size``) and is therefore frozen into a static graph: a static export is exact for
+  (``NeuFlow.padding_for``) and is therefore frozen into a static graph: a static export is exact for
   its size. A dynamic export pads in the graph from the input's symbolic shape (the same
-  replicate padding, by index arithmetic, with the padded size written as ``16 * ceil(H / 16)``
+  replicate padding, placed by the one split rule :func:`neuflow.models.padding.split`, by index
+  arithmetic, with the padded size written as ``16 * ceil(H / 16)``
   so that ``torch.export`` knows it is a multiple of 16 for every H and keeps H and W symbolic),
   and crops back by gathering rows and columns; it is traced at batch 2 (``torch.export`` would
   fix a batch of 1). The ``.onnx`` file takes any batch and any size >= 32 in plain ONNX Runtime;
-  :class:`OnnxFlowModel` also pads on the host, which keeps older files working.
+  :class:`OnnxBackend` also pads on the host, which keeps older files working.
 """
 
 from __future__ import annotations
@@ -45,16 +46,18 @@ import torch.nn as nn
 from torch import Tensor
 
 from ._fileio import atomic_path
-from .backends.onnx import OnnxFlowModel, import_onnx
+from .backends import open_backend
+from .backends.onnx import OnnxBackend, OnnxFlowModel, import_onnx
 from .backends.tracing import cpu_copy, has_onnxscript, onnx_export, onnx_export_dynamo
 from .data.motorcycle import demo_pair
 from .errors import ExportError, InputError, MissingDependencyError
 from .models import NeuFlow
+from .models.padding import split
 from .options import ONNX_EXPORTERS, PADDINGS, OnnxExporter, check_choice
 
 #: Largest accepted difference between ONNX Runtime and PyTorch, in pixels of flow.
 TOLERANCE_PX = 1e-3
-_DIVISOR = 16
+_DIVISOR = NeuFlow.output_stride
 #: Lowest opset of the torch.export-based exporter (its translation targets opset 18).
 DYNAMO_MIN_OPSET = 18
 
@@ -100,14 +103,13 @@ class _FlowOnly(nn.Module):
 
 
 def _pad_traceable(x: Tensor, mode: str) -> tuple[Tensor, Any, Any]:
-    """Replicate-pad ``[N, C, H, W]`` to multiples of 16 as :class:`Padding` does, with index
+    """Replicate-pad ``[N, C, H, W]`` to multiples of the stride (16) as :class:`Padding` does, with index
     arithmetic that the ONNX tracer records on the symbolic H, W; returns ``(padded, top, left)``."""
     h, w = x.shape[-2], x.shape[-1]
     # H' = 16 * ceil(H / 16), written as a product so that torch.export's symbolic shapes know H' % 16 == 0
     # for every H: the model's own padding is then zero for all sizes, not only for the traced one
     hp, wp = (h + _DIVISOR - 1) // _DIVISOR * _DIVISOR, (w + _DIVISOR - 1) // _DIVISOR * _DIVISOR
-    top = (hp - h) // 2 if mode == "sintel" else (hp - h) * 0  # kitti: all height padding at the bottom
-    left = (wp - w) // 2
+    left, _, top, _ = split(hp - h, wp - w, mode)  # the split rule of Padding
     rows = (torch.arange(hp) - top).clamp(0, h - 1)  # [H'] source row of each padded row
     cols = (torch.arange(wp) - left).clamp(0, w - 1)  # [W']
     return x.index_select(2, rows).index_select(3, cols), top, left
@@ -181,7 +183,7 @@ def export_onnx(model: NeuFlow, path: str | os.PathLike, *, height: int, width: 
         an :class:`ExportReport`.
 
     Example:
-        >>> report = export_onnx(neuflow.neuflow_test(), "flow.onnx", height=64, width=96)  # doctest: +SKIP
+        >>> report = export_onnx(neuflow.models.neuflow_test(), "flow.onnx", height=64, width=96)  # doctest: +SKIP
         >>> report.max_abs_diff < 1e-3  # doctest: +SKIP
         True
     """
@@ -215,21 +217,21 @@ def export_onnx(model: NeuFlow, path: str | os.PathLike, *, height: int, width: 
             sizes += [trace_size, (trace_size[0] + 16, trace_size[1] + 32)]
             if (height, width) == trace_size:  # always one size that is not a multiple of 16 (in-graph padding)
                 sizes.append((trace_size[0] + 8, trace_size[1] + 4))
-        worst = max(_parity(net, OnnxFlowModel(tmp), size) for size in dict.fromkeys(sizes))
+        worst = max(_parity(net, open_backend(onnx=tmp), size) for size in dict.fromkeys(sizes))
         if not worst <= TOLERANCE_PX:
             raise ExportError(f"ONNX Runtime and PyTorch differ by up to {worst:.2e} px (tolerance {TOLERANCE_PX} px) "
                               f"at sizes {sizes}; {path} was not written")
     return ExportReport(path, tuple(dict.fromkeys(sizes)), worst, used)
 
 
-def _parity(net: nn.Module, onnx_model: "OnnxFlowModel", size: tuple[int, int]) -> float:
+def _parity(net: nn.Module, onnx_model: Any, size: tuple[int, int]) -> float:
     img0, img1 = _real_pair(*size)
     with torch.inference_mode():
         ref = net.model(img0, img1, padding=net.padding)[-1]  # the plain network, its own padding
-    # the bare session, without OnnxFlowModel's host padding: the file must stand on its own
+    # the bare session, without OnnxBackend's host padding: the file must stand on its own
     out = onnx_model.session.run(["flow"], {"img0": img0.numpy(), "img1": img1.numpy()})[0]
     return float(np.abs(out - ref.numpy()).max())
 
 
-__all__ = ["DYNAMO_MIN_OPSET", "ExportReport", "OnnxFlowModel", "TOLERANCE_PX", "cpu_copy", "export_onnx",
-           "onnx_export", "onnx_export_dynamo"]
+__all__ = ["DYNAMO_MIN_OPSET", "ExportReport", "OnnxBackend", "OnnxFlowModel", "TOLERANCE_PX", "cpu_copy",
+           "export_onnx", "onnx_export", "onnx_export_dynamo"]

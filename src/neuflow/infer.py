@@ -159,9 +159,13 @@ def choose_backend(config: InferConfig, source: Source, device: torch.device | N
     check_backend(config)
     if config.backend != "auto":
         return config.backend
-    long_run = source.total is None or source.total >= AUTO_OPENVINO_MIN_FRAMES  # cameras: unknown length
     return resolve_backend("auto", device or resolve_device(config.device), onnx=config.onnx is not None,
-                           prefer_openvino=long_run, precision=config.precision)  # int8: OpenVINO always
+                           prefer_openvino=_long_run(source), precision=config.precision)  # int8: OpenVINO always
+
+
+def _long_run(source: Source) -> bool:
+    """Whether ``source`` has at least :data:`AUTO_OPENVINO_MIN_FRAMES` frames (a camera: unknown length, yes)."""
+    return source.total is None or source.total >= AUTO_OPENVINO_MIN_FRAMES
 
 
 class _Writer:
@@ -257,12 +261,11 @@ def run_infer(config: InferConfig, *, model: Any = None) -> InferSummary:
     source = open_source(config.inputs, config.output_dir)
     _check_outputs_are_not_inputs(config, source, [f for f in config.formats if f != "mp4"])
     check_writable_dir(config.output_dir)
-    # the device, the backend and the precision are resolved here, once (a given model keeps its device)
-    device = resolve_device(config.device) if model is None or config.device is not None else None
-    name = choose_backend(config, source, device)
+    # the device, the backend and the precision are resolved once, by open_backend (a given model keeps its
+    # device); "auto" picks OpenVINO only for long inputs (choose_backend)
     backend = open_backend(model, weights=config.weights if model is None else None,
-                           onnx=config.onnx if model is None and name == "onnxruntime" else None,
-                           backend=name, device=device, precision=config.precision)
+                           onnx=config.onnx if model is None else None, backend=config.backend, device=config.device,
+                           precision=config.precision, prefer_openvino=_long_run(source))
     stream = FlowStream(backend, output=config.output, max_side=config.max_side, scale=config.scale,
                         padding=config.padding, refine=config.refine)
     summary = InferSummary()

@@ -32,13 +32,19 @@ COMPUTE_PRECISIONS: tuple[str, ...] = ("fp32", "bf16", "fp16")
 #: The torch dtype of each concrete precision.
 DTYPES: dict[str, torch.dtype] = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
 
-#: Inference backends (:mod:`neuflow.backends`). ``"auto"``: OpenVINO on the CPU when installed,
-#: ONNX Runtime when an ONNX file is given, else PyTorch.
+#: Inference backends (:mod:`neuflow.backends`). ``"auto"``: ONNX Runtime when an ONNX file is given,
+#: OpenVINO for ``precision="int8"`` (and in ``neuflow infer`` for long inputs, on a CPU with OpenVINO),
+#: else PyTorch (:func:`neuflow.backends.resolve_backend`).
 Backend = Literal["auto", "torch", "openvino", "onnxruntime"]
 BACKENDS: tuple[str, ...] = ("auto", "torch", "openvino", "onnxruntime")
-#: How ``neuflow bench`` runs the PyTorch network: ``"eager"`` (fp32 weights under autocast),
-#: ``"prepared"`` (weights cast by :func:`neuflow.precision.prepare_for_inference`) or ``"openvino"``.
-BENCH_BACKENDS: tuple[str, ...] = ("eager", "prepared", "openvino")
+#: How the PyTorch backend applies a precision (:class:`neuflow.backends.TorchBackend`, ``neuflow bench
+#: --cast``): ``"weights"`` (the weights in the precision, a converted channels-last copy unless the model
+#: already has them: the fast path) or ``"autocast"`` (float32 weights under ``torch.autocast``).
+Cast = Literal["weights", "autocast"]
+CASTS: tuple[str, ...] = ("weights", "autocast")
+#: The backends ``neuflow bench`` times NeuFlow on (a subset of :data:`BACKENDS`; PyTorch with each
+#: of :data:`CASTS`).
+BENCH_BACKENDS: tuple[str, ...] = ("torch", "openvino")
 #: The precisions ``neuflow bench`` measures: the compute precisions, and ``"int8"`` (openvino backend only).
 BENCH_PRECISIONS: tuple[str, ...] = (*COMPUTE_PRECISIONS, "int8")
 #: The backends ``neuflow eval`` runs a checkpoint with (an ONNX file has no 1/8 output to evaluate).

@@ -1,8 +1,13 @@
 """Named weights: a registry of the NeuFlow v1 weight files, their cache, and name -> path resolution.
 
-Weights are data (:class:`WeightsInfo`): each entry names a file, where it comes from, what it was
-trained on, its licence and the published metrics. ``neuflow weights list | fetch NAME | path NAME``
-is the command line over this module.
+Weights are data (:class:`WeightsInfo`): each entry names a file, where it comes from, the builder
+it is for and its parameter count, what it was trained on, its licence, the published metrics
+and its default ``refine``. :class:`NeuFlowWeights` is the registry as an enum (``DEFAULT``
+included). ``neuflow weights list | fetch NAME | path NAME`` is the command line over this module.
+
+Weights flow one way: this module turns a name into a path (:func:`resolve`, once per load);
+:mod:`neuflow.checkpoint` reads and checks the file (a fetch verifies a download with its
+:func:`~neuflow.checkpoint.load_file`); :mod:`neuflow.builders` builds the model.
 
 Metric names of :attr:`WeightsInfo.metrics` (EPE in pixels, Fl-all in percent, as
 :mod:`neuflow.metrics` defines them): ``<dataset>/<split or pass>/epe`` and ``kitti2015/train/fl_all``.
@@ -16,9 +21,11 @@ Nothing here downloads unless asked: :func:`resolve_weights` with ``download=Tru
 (a mirror, for sites without GitHub access; ``file://`` URLs work too).
 
 Example:
-    >>> from neuflow.pretrained import resolve_weights
+    >>> from neuflow.pretrained import NeuFlowWeights, resolve_weights
     >>> resolve_weights("synthetic").name                    # bundled with the package
     'neuflow_synthetic_v1.pt'
+    >>> NeuFlowWeights.DEFAULT is NeuFlowWeights.SYNTHETIC, NeuFlowWeights.THINGS.info.num_params
+    (True, 3847042)
     >>> import neuflow                                    # fetches once (15 MB), then reads the cache:
     >>> model = neuflow.load_model("things", download=True)  # doctest: +SKIP
 """
@@ -27,12 +34,16 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+from enum import Enum
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Mapping, NamedTuple, Union
 
+from .checkpoint import load_file
+from .checkpoint import official_keys  # noqa: F401 (its home is checkpoint; importable here as before)
 from .errors import CheckpointError, DownloadError, InputError, MissingFileError
-from .options import REFINE_METHODS
+from .models import VARIANTS
+from .options import REFINE_METHODS, check_choice
 
 #: Where the official v1 repository keeps its weight files (its root, branch main).
 OFFICIAL_BASE_URL = "https://github.com/neufieldrobotics/NeuFlow/raw/main"
@@ -49,6 +60,9 @@ class WeightsInfo:
         file_name: the file's name, in the cache or in the package.
         base_url: the folder URL the file is downloaded from (``base_url/file_name``); None when
             the file ships with the package.
+        builder: the architecture the weights are for, a key of :data:`neuflow.models.VARIANTS`
+            (``neuflow.get_model(builder, weights=name)``; ``"neuflow_v1"``: :func:`neuflow.neuflow_v1`).
+        num_params: the built model's parameter count (``sum(p.numel() for p in model.parameters())``).
         training_data: what the weights were trained on.
         license: the licence of the weights.
         metrics: published accuracy (names in the module docstring).
@@ -64,6 +78,8 @@ class WeightsInfo:
     name: str
     file_name: str
     base_url: str | None
+    builder: str
+    num_params: int
     training_data: str
     license: str
     metrics: Mapping[str, float] = field(default_factory=dict)
@@ -73,9 +89,10 @@ class WeightsInfo:
     refine: str = "none"
 
     def __post_init__(self) -> None:
-        if self.refine not in REFINE_METHODS:
-            raise InputError(f"WeightsInfo {self.name} refine must be one of {', '.join(REFINE_METHODS)}, "
-                             f"got {self.refine!r}")
+        check_choice("refine", self.refine, REFINE_METHODS, subject=f"WeightsInfo {self.name}: ")
+        check_choice("builder", self.builder, tuple(VARIANTS), subject=f"WeightsInfo {self.name}: ")
+        if isinstance(self.num_params, bool) or not isinstance(self.num_params, int) or self.num_params <= 0:
+            raise InputError(f"WeightsInfo {self.name}: num_params must be a positive integer, got {self.num_params!r}")
 
     @property
     def bundled(self) -> bool:
@@ -95,7 +112,8 @@ _PAPER = "NeuFlow v1 paper (Zhang et al. 2024, arXiv:2403.10425)"
 #: The registry, in listing order.
 WEIGHTS: dict[str, WeightsInfo] = {w.name: w for w in (
     WeightsInfo(
-        name="things", file_name="neuflow_things.pth", base_url=OFFICIAL_BASE_URL,
+        name="things", file_name="neuflow_things.pth", base_url=OFFICIAL_BASE_URL, builder="neuflow_v1",
+        num_params=3_847_042,
         training_data="FlyingChairs then FlyingThings3D (C+T)", license="Apache-2.0 (official NeuFlow repository)",
         metrics={"things/test_clean/epe": 3.846, "things/test_final/epe": 3.828, "sintel/train_clean/epe": 1.66,
                  "sintel/train_final/epe": 3.126, "kitti2015/train/epe": 12.4, "kitti2015/train/fl_all": 32.5},
@@ -107,7 +125,8 @@ WEIGHTS: dict[str, WeightsInfo] = {w.name: w for w in (
         # with benchmarks/refine_eval.py --weights things once fetched.
         refine="none"),
     WeightsInfo(
-        name="sintel", file_name="neuflow_sintel.pth", base_url=OFFICIAL_BASE_URL,
+        name="sintel", file_name="neuflow_sintel.pth", base_url=OFFICIAL_BASE_URL, builder="neuflow_v1",
+        num_params=3_847_042,
         training_data="C+T, then a mix of Sintel, KITTI 2015, HD1K and FlyingThings3D",
         license="Apache-2.0 (official NeuFlow repository)",
         metrics={"things/test_clean/epe": 4.044, "things/test_final/epe": 4.025, "sintel/train_clean/epe": 0.987,
@@ -116,7 +135,8 @@ WEIGHTS: dict[str, WeightsInfo] = {w.name: w for w in (
         description="official v1 weights fine-tuned on mixed data: for Sintel-like footage",
         refine="none"),  # not measured; the reasons given for "things" hold the more after fine-tuning
     WeightsInfo(
-        name="synthetic", file_name="neuflow_synthetic_v1.pt", base_url=None,
+        name="synthetic", file_name="neuflow_synthetic_v1.pt", base_url=None, builder="neuflow_v1",
+        num_params=3_847_042,
         training_data="procedurally generated scenes only (neuflow.data.synthetic)",
         license="Apache-2.0 (this project)",
         metrics={"motorcycle/full/epe": 3.05, "motorcycle/half/epe": 2.45, "rigid/epe": 1.08,
@@ -127,7 +147,7 @@ WEIGHTS: dict[str, WeightsInfo] = {w.name: w for w in (
         # synthetic held-out split and the easy rigid split (benchmarks/refine_eval.py)
         refine="variational"),
 )}
-#: The weights ``load_model(None)`` uses.
+#: The weights ``load_model(None)`` uses (``NeuFlowWeights.DEFAULT``): the one place the default is named.
 DEFAULT_WEIGHTS = "synthetic"
 #: Most bytes a fetch downloads (a NeuFlow v1 file is about 15 MB): a server that sends more is cut off.
 MAX_DOWNLOAD_BYTES = 64 << 20
@@ -135,24 +155,92 @@ MAX_DOWNLOAD_BYTES = 64 << 20
 FETCH_DEADLINE = 900.0
 
 
-def list_weights() -> list[str]:
-    """Registry names, in listing order (``['things', 'sintel', 'synthetic']``)."""
-    return list(WEIGHTS)
+class NeuFlowWeights(Enum):
+    """The registry's entries as an enum, in the torchvision style: ``neuflow_v1(weights=NeuFlowWeights.THINGS)``.
+
+    Each member's value is its registry name (``NeuFlowWeights("things")`` works too) and
+    :attr:`info` its :class:`WeightsInfo` (file, builder, parameter count, metrics, ``refine``).
+    ``DEFAULT`` is another name of the member :data:`DEFAULT_WEIGHTS` names. Metric names are those
+    of the module docstring (EPE in pixels, Fl-all in percent, as :mod:`neuflow.metrics` defines them).
+
+    Example:
+        >>> NeuFlowWeights.THINGS.info.metrics["sintel/train_clean/epe"]
+        1.66
+        >>> NeuFlowWeights.DEFAULT.value
+        'synthetic'
+    """
+
+    THINGS = "things"
+    SINTEL = "sintel"
+    SYNTHETIC = "synthetic"
+    DEFAULT = DEFAULT_WEIGHTS
+
+    @property
+    def info(self) -> WeightsInfo:
+        """This entry of :data:`WEIGHTS`."""
+        return WEIGHTS[self.value]
 
 
-def weights_info(name: str) -> WeightsInfo:
-    """The registry entry called ``name`` (case-insensitive).
+#: What the weights arguments take: a registry name, a member of :class:`NeuFlowWeights`, a path, or None.
+WeightsArg = Union[str, NeuFlowWeights, os.PathLike, None]
+
+
+class ResolvedWeights(NamedTuple):
+    """What :func:`resolve` makes of a weights argument: the file, and the registry entry it is (or None)."""
+
+    path: Path
+    name: str | None
+
+
+def list_weights(model: str | None = None) -> list[str]:
+    """Registry names, in listing order (``['things', 'sintel', 'synthetic']``); with ``model``, only
+    those whose :attr:`WeightsInfo.builder` is that variant.
+
+    Example:
+        >>> list_weights("neuflow_test")
+        []
+    """
+    if model is not None:
+        check_choice("model", model, tuple(VARIANTS))
+    return [name for name, info in WEIGHTS.items() if model is None or info.builder == model]
+
+
+def weights_info(name: str | NeuFlowWeights) -> WeightsInfo:
+    """The registry entry called ``name`` (case-insensitive), or of a :class:`NeuFlowWeights` member.
 
     Raises:
         InputError: no such entry; the message lists the names.
     """
+    if isinstance(name, NeuFlowWeights):
+        name = name.value
     info = WEIGHTS.get(str(name).lower()) if isinstance(name, str) else None
     if info is None:
         raise InputError(f"unknown weights name {name!r}; known names: {', '.join(WEIGHTS)} (neuflow weights list)")
     return info
 
 
-def registry_name(weights: str | os.PathLike | None) -> str | None:
+def _entry_of_file(path: Path) -> str | None:
+    """The registry entry whose file (bundled, or fetched into the cache) ``path`` is, or None."""
+    for name in WEIGHTS:
+        known = weights_path(name)
+        try:
+            if known.is_file() and path.is_file() and os.path.samefile(path, known):
+                return name
+        except OSError:
+            continue
+    return None
+
+
+def _registry_spelling(weights: object) -> str | None:
+    """The entry a name argument spells (a member, or a name with no file of that spelling), else None."""
+    if isinstance(weights, NeuFlowWeights):
+        return weights.value
+    if isinstance(weights, str) and weights.lower() in WEIGHTS and not Path(weights).is_file():
+        return weights.lower()
+    return None
+
+
+def registry_name(weights: WeightsArg) -> str | None:
     """The registry entry a weights argument stands for, or None for weights the registry does not know.
 
     None is the default weights; a registry name is itself (unless a file of that spelling
@@ -164,19 +252,10 @@ def registry_name(weights: str | os.PathLike | None) -> str | None:
     """
     if weights is None:
         return DEFAULT_WEIGHTS
-    if isinstance(weights, str) and weights.lower() in WEIGHTS and not Path(weights).is_file():
-        return weights.lower()
-    if not isinstance(weights, (str, os.PathLike)):
-        return None
-    path = Path(weights)
-    for name in WEIGHTS:
-        known = weights_path(name)
-        try:
-            if known.is_file() and path.is_file() and os.path.samefile(path, known):
-                return name
-        except OSError:
-            continue
-    return None
+    name = _registry_spelling(weights)
+    if name is not None:
+        return name
+    return _entry_of_file(Path(weights)) if isinstance(weights, (str, os.PathLike)) else None
 
 
 def default_refine(name: str | None) -> str:
@@ -201,7 +280,7 @@ def weights_dir() -> Path:
     return neuflow_home() / "weights"
 
 
-def weights_path(name: str) -> Path:
+def weights_path(name: str | NeuFlowWeights) -> Path:
     """Where the file of ``name`` is (bundled) or would be once fetched (cache); it may not exist yet."""
     info = weights_info(name)
     if info.bundled:
@@ -209,48 +288,29 @@ def weights_path(name: str) -> Path:
     return weights_dir() / info.file_name
 
 
-def is_available(name: str) -> bool:
+def default_weights_path() -> Path | None:
+    """The file of the default weights (:data:`DEFAULT_WEIGHTS`), or None when this install lacks it."""
+    path = weights_path(DEFAULT_WEIGHTS)
+    return path if path.is_file() else None
+
+
+def is_available(name: str | NeuFlowWeights) -> bool:
     """True when ``name``'s file is on disk (bundled, or fetched earlier)."""
     return weights_path(name).is_file()
 
 
-def fetch_command(name: str) -> str:
+def fetch_command(name: str | NeuFlowWeights) -> str:
     return f"neuflow weights fetch {weights_info(name).name}"
 
 
-def resolve_weights(weights: str | os.PathLike | None, *, download: bool = False,
-                    progress: bool = True) -> Path:
-    """The file behind a weights argument: a path, a registry name, or None (the default weights).
-
-    Every loader calls this (:func:`neuflow.checkpoint.read_checkpoint`, hence ``load_model``,
-    ``estimate_flow(weights=...)``, ``FlowStream``, every ``--weights`` and ``--init``), so a name
-    works wherever a path does. An existing file wins over a registry name of the same spelling.
-
-    Args:
-        weights: a checkpoint path; ``"things"``, ``"sintel"`` or ``"synthetic"``; or None for
-            :data:`DEFAULT_WEIGHTS`.
-        download: fetch a registry file that is not in the cache yet (else raise).
-        progress: show a progress bar while downloading.
-
-    Returns:
-        the path (for a path argument: the path as given, whether or not it exists).
+def weights_file(name: str | NeuFlowWeights, *, download: bool = False, progress: bool = True) -> Path:
+    """The file of the registry entry ``name``, fetched first with ``download=True`` if it is not cached.
 
     Raises:
-        MissingFileError: a registry name whose file is not fetched yet (the message names the
-            fetch command), or the bundled file is missing from this install.
+        InputError: no such entry.
+        MissingFileError: the file is not fetched yet (the message names the fetch command), or
+            the bundled file is missing from this install.
     """
-    if weights is None:
-        name = DEFAULT_WEIGHTS
-    elif isinstance(weights, str) and weights.lower() in WEIGHTS and not Path(weights).is_file():
-        name = weights
-    elif isinstance(weights, (str, os.PathLike)):
-        path = Path(weights)
-        if isinstance(weights, str) and not path.exists() and path.name == weights and not path.suffix:
-            raise MissingFileError(f"checkpoint not found: {weights} (neither a file nor a weights name: "
-                                   f"{', '.join(WEIGHTS)}; see neuflow weights list)")
-        return path
-    else:
-        raise InputError(f"weights must be a path or a name ({', '.join(WEIGHTS)}), got {type(weights).__name__}")
     info = weights_info(name)
     path = weights_path(info.name)
     if path.is_file():
@@ -265,20 +325,74 @@ def resolve_weights(weights: str | os.PathLike | None, *, download: bool = False
                            f"neuflow.load_model({info.name!r}, download=True)")
 
 
-def fetch_weights(name: str, *, force: bool = False, progress: bool = True, timeout: float = 60.0,
+def resolve(weights: WeightsArg, *, download: bool = False, progress: bool = True) -> ResolvedWeights:
+    """The file behind a weights argument, and the registry entry it is: the one resolution of a load.
+
+    :func:`neuflow.load_model` (hence ``estimate_flow(weights=...)``, ``FlowStream``, every
+    ``--weights``) and ``--init`` call this once, then read the path with
+    :mod:`neuflow.checkpoint`. An existing file wins over a registry name of the same spelling.
+
+    Args:
+        weights: a checkpoint path; a registry name (``"things"``, ``"sintel"``, ``"synthetic"``)
+            or :class:`NeuFlowWeights` member; or None for :data:`DEFAULT_WEIGHTS`.
+        download: fetch a registry file that is not in the cache yet (else raise).
+        progress: show a progress bar while downloading.
+
+    Returns:
+        ``(path, name)``: for a path argument the path as given, whether or not it exists, and
+        the entry whose file it is (None for other files).
+
+    Raises:
+        InputError: ``weights`` is of another type.
+        MissingFileError: a registry name whose file is not fetched yet (the message names the
+            fetch command), a bare word that is neither a file nor a name, or the bundled file
+            is missing from this install.
+    """
+    if weights is None:
+        path = default_weights_path()
+        if path is None:
+            raise MissingFileError("this install has no bundled default weights; pass a checkpoint path "
+                                   "(--weights PATH on the command line)")
+        return ResolvedWeights(path, _entry_of_file(path))  # DEFAULT_WEIGHTS, unless replaced by another file
+    name = _registry_spelling(weights)
+    if name is not None:
+        return ResolvedWeights(weights_file(name, download=download, progress=progress), name)
+    if not isinstance(weights, (str, os.PathLike)):
+        raise InputError(f"weights must be a path, a name ({', '.join(WEIGHTS)}), a NeuFlowWeights member or None, "
+                         f"got {type(weights).__name__}")
+    path = Path(weights)
+    if isinstance(weights, str) and not path.exists() and path.name == weights and not path.suffix:
+        raise MissingFileError(f"checkpoint not found: {weights} (neither a file nor a weights name: "
+                               f"{', '.join(WEIGHTS)}; see neuflow weights list)")
+    return ResolvedWeights(path, _entry_of_file(path))
+
+
+def resolve_weights(weights: WeightsArg, *, download: bool = False, progress: bool = True) -> Path:
+    """The file behind a weights argument (:func:`resolve` without the entry's name).
+
+    Example:
+        >>> resolve_weights(None) == resolve_weights(NeuFlowWeights.DEFAULT) == weights_path("synthetic")
+        True
+    """
+    return resolve(weights, download=download, progress=progress).path
+
+
+def fetch_weights(name: str | NeuFlowWeights, *, force: bool = False, progress: bool = True, timeout: float = 60.0,
                   deadline: float = FETCH_DEADLINE) -> Path:
     """Download the registry file ``name`` into the cache (once) and return its path.
 
     The download goes to a temporary file next to its destination and is renamed into place
     only after every check has passed: at most :data:`MAX_DOWNLOAD_BYTES`, the byte count the
-    server announced, the SHA-256 where the registry knows it, and the checks of every loader (the
-    zip's declared sizes before ``torch.load(weights_only=True)``, tensors only, finite weights)
-    followed by a strict load of the state dict into a NeuFlow v1. On any failure (HTTP error,
+    server announced, the SHA-256 where the registry knows it, and the loader itself,
+    :func:`neuflow.checkpoint.load_file` (the zip's declared sizes before
+    ``torch.load(weights_only=True)``, tensors only, finite weights, a strict load into the
+    network), so a file the fetch accepts is one every load accepts. On any failure (HTTP error,
     truncated or wrong file, too slow, Ctrl-C) nothing is left behind. A file already cached is
     checked the same way (without downloading): a broken one is reported with the ``--force`` fix.
 
     Args:
-        name: a registry name (the bundled ``synthetic`` is returned as is).
+        name: a registry name or :class:`NeuFlowWeights` member (the bundled ``synthetic`` is
+            returned as is).
         force: download again even if the file is cached.
         progress: show a progress bar (stderr).
         timeout: seconds to wait for the server on each read.
@@ -294,79 +408,22 @@ def fetch_weights(name: str, *, force: bool = False, progress: bool = True, time
     info = weights_info(name)
     path = weights_path(info.name)
     if info.bundled:
-        return resolve_weights(info.name)
+        return weights_file(info.name)
     sweep_leftovers(path.parent)  # temporary files of a killed fetch
     if path.is_file() and not force:
         try:
-            _verify_weights(path)
+            _verify(path)
         except CheckpointError as exc:
             raise DownloadError(f"the cached file is not usable: {exc}; download it again with "
                                 f"`{fetch_command(info.name)} --force`") from exc
         return path
     assert info.url is not None
-    download_verified(info.url, path, sha256=info.sha256, verify=_verify_weights, progress=progress,
+    download_verified(info.url, path, sha256=info.sha256, verify=_verify, progress=progress,
                       timeout=timeout, deadline=deadline, max_bytes=MAX_DOWNLOAD_BYTES,
                       hint=f"set {URL_ENV} to a mirror, or download {info.file_name} yourself and pass its path")
     return path
 
 
-def _verify_weights(path: Path) -> None:
-    """Raise CheckpointError unless ``path`` holds an official-layout state dict (``{'model': ...}`` or
-    bare) that passes every loader's checks and loads strictly into a NeuFlow v1 (read with
-    ``weights_only=True``)."""
-    import torch
-
-    from ._torchfile import check_archive, check_state
-    from .models import NeuFlow
-
-    check_archive(path)
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many types for corrupt/foreign files
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0].split(". ")[0]
-        raise CheckpointError(f"{path} is not a readable PyTorch checkpoint: {first[:200]}") from exc
-    state = obj.get("model", obj) if isinstance(obj, Mapping) else None
-    if not isinstance(state, Mapping) or not state or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        keys = ", ".join(sorted(map(str, obj))[:6]) if isinstance(obj, Mapping) else type(obj).__name__
-        raise CheckpointError(f"{path} has no state dict (expected {{'model': state_dict}}, the official layout; "
-                              f"found {keys})")
-    check_state(state, path)
-    try:
-        NeuFlow().load_state_dict(official_keys(state), strict=True)
-    except RuntimeError as exc:
-        detail = " ".join(line.strip() for line in str(exc).splitlines()[1:])[:300]
-        raise CheckpointError(f"{path} does not match the NeuFlow v1 architecture: {detail}") from exc
-
-
-# ----------------------------------------------------------------------------- state-dict key conventions
-#: The official v1 top-level modules; keys under other first components carry a wrapper prefix.
-OFFICIAL_MODULES = ("backbone", "cross_attn_s16", "flow_attn_s16", "merge_s8", "refine_s8", "conv_s8", "upsample_s1")
-
-
-def official_keys(state: Mapping[str, Any]) -> dict[str, Any]:
-    """Map the key layouts of other tools onto the official v1 names (the values are not touched).
-
-    * ``DistributedDataParallel`` (``module.``), ``torch.compile`` (``_orig_mod.``) and
-      Lightning modules that hold the network as an attribute (``model.``, ``net.``...): prefixes
-      shared by every key are removed when official module names follow them (other keys are
-      left as they are, for the strict load to report).
-    * ptlflow's NeuFlow port names its modules and parameters as the official code
-      (``backbone.block1_1.conv1.weight``, ``cross_attn_s16.layers.0.q_proj.weight``...); its
-      Lightning checkpoints keep them under ``state_dict``, which
-      :func:`neuflow.checkpoint.read_checkpoint` unwraps, so after this prefix rule they load as they are.
-
-    Example:
-        >>> list(official_keys({"model.module.conv_s8.conv1.weight": 0}))
-        ['conv_s8.conv1.weight']
-    """
-    keys = {str(k): v for k, v in state.items()}
-    stripped = keys
-    for _ in range(4):
-        heads = {k.split(".", 1)[0] for k in stripped}
-        if len(heads) != 1 or not all("." in k for k in stripped) or heads <= set(OFFICIAL_MODULES):
-            break
-        head = next(iter(heads))
-        stripped = {k[len(head) + 1:]: v for k, v in stripped.items()}
-        if any(k.split(".", 1)[0] in OFFICIAL_MODULES for k in stripped):
-            return stripped
-    return keys  # no wrapper prefix in front of official names: left for the strict load to report
+def _verify(path: Path) -> None:
+    """Raise CheckpointError unless every load would accept ``path`` (the loader, run on it)."""
+    load_file(path)

@@ -31,6 +31,7 @@ from tqdm import tqdm
 
 from ._fileio import check_outputs_not_inputs, check_writable_dir
 from .api import estimate_flow
+from .backends import open_backend
 from .data import registry
 from .errors import FileFormatError, InputError
 from .io import write_flow
@@ -111,11 +112,9 @@ def submit(dataset: str, root: str | os.PathLike, output_dir: str | os.PathLike,
     check_outputs_not_inputs((submission_path(dataset, output_dir, f0) for f0, _ in frames),
                              (f for pair in frames for f in pair), hint="give -o a folder outside the dataset")
     check_writable_dir(output_dir)
-    if model is None:
-        from .checkpoint import load_model
-        from .precision import resolve_device
-
-        model = load_model(weights, device=resolve_device(device))
+    # one backend for every pair: the weights loaded (or the model's copy made) once, fp32 as the benchmarks take
+    backend = open_backend(model, weights=None if model is not None else weights, backend="torch", device=device,
+                           precision="fp32")
     summary = SubmitSummary(output_dir)
     total = sum(len(p) for p in parts)
     with tqdm(total=total, desc=f"submit {dataset}", unit="pair", disable=not progress, leave=False) as bar:
@@ -131,8 +130,7 @@ def submit(dataset: str, root: str | os.PathLike, output_dir: str | os.PathLike,
                     summary.skipped.append(f"{frame0}: {exc}")
                     bar.update(1)
                     continue
-                flow = estimate_flow(img0, img1, model=model, precision="fp32", padding=info.protocol.padding,
-                                     refine=refine)
+                flow = estimate_flow(img0, img1, model=backend, padding=info.protocol.padding, refine=refine)
                 target = submission_path(dataset, output_dir, frame0)
                 target.parent.mkdir(parents=True, exist_ok=True)
                 write_flow(target, flow)  # atomic; .png: the KITTI 16-bit format, valid everywhere

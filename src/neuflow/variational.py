@@ -147,7 +147,7 @@ def resolve_refine(refine: Any, network: Any = None) -> VariationalParams | None
         >>> import neuflow
         >>> resolve_refine("variational") == VariationalParams()
         True
-        >>> resolve_refine("auto", neuflow.neuflow_test()) is None   # weights the registry does not know
+        >>> resolve_refine("auto", neuflow.models.neuflow_test()) is None   # weights the registry does not know
         True
     """
     if isinstance(refine, VariationalParams):

@@ -21,7 +21,7 @@ def ctx(tmp_path_factory):
     """The tiny model and its weights file, five frames, a garbage and a foreign checkpoint."""
     torch.manual_seed(0)
     root = tmp_path_factory.mktemp("shared")
-    model = neuflow.neuflow_test().eval()
+    model = neuflow.models.neuflow_test().eval()
     weights = root / "tiny.pt"
     save_weights(weights, model)
     rng = np.random.default_rng(0)

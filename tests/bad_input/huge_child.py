@@ -40,7 +40,7 @@ def run() -> dict[str, str]:
     import tempfile
 
     folder = Path(tempfile.mkdtemp(prefix="neuflow-huge-"))
-    model = neuflow.neuflow_test().eval()
+    model = neuflow.models.neuflow_test().eval()
     weights = folder / "tiny.pt"
     save_weights(weights, model)
     for name in ("a.png", "b.png"):

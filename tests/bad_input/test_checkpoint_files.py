@@ -9,7 +9,7 @@ from pathlib import Path
 import torch
 
 from neuflow import errors
-from neuflow.checkpoint import load_model
+from neuflow.builders import load_model
 
 from .harness import case, expect_raise
 

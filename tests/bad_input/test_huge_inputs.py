@@ -13,6 +13,8 @@ import pytest
 from .harness import case
 from .huge_child import API_HUGE, HUGE
 
+pytestmark = pytest.mark.slow  # every case reads the results of one child process (the huge fixture)
+
 
 @pytest.fixture(scope="module")
 def huge(tmp_path_factory) -> dict[str, str]:

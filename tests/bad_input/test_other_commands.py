@@ -66,6 +66,7 @@ def test_export_output_under_file(c, ctx, tmp_path, capsys):
                "--height", 32, "--width", 32)
 
 
+@pytest.mark.slow
 @case("export-file-too-large", "neuflow export onnx", "a write that fails half-way (file size limit, EFBIG)",
       "exit 2", "m.onnx: File too large")
 def test_export_file_too_large(c, ctx, tmp_path, capsys):

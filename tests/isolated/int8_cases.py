@@ -10,7 +10,7 @@ pytest.importorskip("nncf")
 import neuflow  # noqa: E402
 from neuflow import bench  # noqa: E402
 from neuflow.backends import int8  # noqa: E402
-from neuflow.backends.openvino import OpenVinoFlowModel  # noqa: E402
+from neuflow.backends.openvino import OpenVinoBackend  # noqa: E402
 
 
 def test_calibration_images_are_synthetic_train_pairs():
@@ -29,7 +29,7 @@ def test_int8_pair_close_to_fp32_and_disk_cached(model, tmp_path, monkeypatch):
     from neuflow.data.synthetic import SyntheticFlowDataset
 
     x0, x1 = (x[None] for x in SyntheticFlowDataset(1, size=(64, 96), seed=7, split="val")[0][:2])  # unseen pair
-    q = OpenVinoFlowModel(model, precision="int8", cache_dir=tmp_path)
+    q = OpenVinoBackend(model, precision="int8", cache_dir=tmp_path)
     with torch.inference_mode():
         ref = model(x0, x1)[-1]
     flow = q.pair(x0, x1)[-1]
@@ -41,7 +41,7 @@ def test_int8_pair_close_to_fp32_and_disk_cached(model, tmp_path, monkeypatch):
     assert float(torch.corrcoef(torch.stack([flow.flatten(), ref.flatten()]))[0, 1]) > 0.5
     assert len(calls) == 1
     assert len(list(tmp_path.glob("pair-int8-*.xml"))) == 1
-    again = OpenVinoFlowModel(model, precision="int8", cache_dir=tmp_path).pair(x0, x1)[-1]
+    again = OpenVinoBackend(model, precision="int8", cache_dir=tmp_path).pair(x0, x1)[-1]
     assert len(calls) == 1  # read back from the disk cache, not quantized again
     np.testing.assert_allclose(again.numpy(), flow.numpy(), atol=0.1)
 
@@ -51,12 +51,13 @@ def test_int8_through_the_api_and_bench(model, monkeypatch):
     quantized = []  # the routing is tested here; quantization itself above
     monkeypatch.setattr(int8, "quantize", lambda ov_model, *a: quantized.append(1) or ov_model)
     img = np.random.default_rng(0).integers(0, 255, (64, 96, 3), dtype=np.uint8)
-    flow = neuflow.estimate_flow(img, np.roll(img, 1, axis=1), model=model, precision="int8")  # auto: OpenVINO
+    with pytest.warns(UserWarning, match="compiles the given model with OpenVINO for this call only"):
+        flow = neuflow.estimate_flow(img, np.roll(img, 1, axis=1), model=model, precision="int8")  # auto: OpenVINO
     assert flow.shape == (64, 96, 2) and np.isfinite(flow).all()
-    config = bench.BenchConfig(sizes=((64, 64),), backends=("eager", "openvino"), precisions=("fp32", "int8"),
+    config = bench.BenchConfig(sizes=((64, 64),), backends=("torch", "openvino"), precisions=("fp32", "int8"),
                                peers=(), memory=False, flops=False, repeats=1, warmup=0, yardstick=False)
     report = bench.run_benchmark({"neuflow": model}, config)
     rows = {(r.backend, r.precision): r for r in report.records}
-    assert set(rows) == {("eager", "fp32"), ("openvino", "fp32"), ("openvino", "int8")}  # no eager int8 row
+    assert set(rows) == {("torch", "fp32"), ("openvino", "fp32"), ("openvino", "int8")}  # no torch int8 row
     assert rows[("openvino", "int8")].median_s is not None and not rows[("openvino", "int8")].note
     assert len(quantized) == 2  # the API's graph and the bench's

@@ -21,7 +21,7 @@ from torch import Tensor
 
 from ..errors import InputError
 from ..models import FrameFeatures, NeuFlow
-from ..options import PadMode
+from ..options import FLOW_OUTPUTS, PadMode, check_choice
 
 #: A flow method other than NeuFlow: ``(img0, img1)`` ``[B, 3, H, W]`` 0..255 -> flow ``[B, 2, H, W]``.
 FlowFn = Callable[[Tensor, Tensor], Tensor]
@@ -68,7 +68,9 @@ class FlowBackend(Protocol):
 
 
 def check_output(backend: FlowBackend, output: str) -> None:
-    """Raise :class:`InputError` if ``backend`` cannot give ``output``."""
+    """Raise :class:`InputError` if ``output`` is not one of :data:`neuflow.options.FLOW_OUTPUTS` or
+    ``backend`` cannot give it."""
+    check_choice("output", output, FLOW_OUTPUTS)
     if output not in backend.outputs:
         raise InputError(f"output={output!r} needs a NeuFlow backend (torch or openvino); the {backend.name} "
                          f"model gives {' and '.join(repr(o) for o in backend.outputs)} only")

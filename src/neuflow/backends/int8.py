@@ -1,6 +1,6 @@
 """INT8 post-training quantization of the OpenVINO graphs, calibrated on the synthetic generator.
 
-``OpenVinoFlowModel(precision="int8")`` quantizes each graph it compiles with NNCF
+``OpenVinoBackend(precision="int8")`` quantizes each graph it compiles with NNCF
 (``nncf.quantize``: activations and weights of the convolutions of the backbone, the 1/8 merge
 and the upsampler to 8 bits, with bias correction; the matrix products of global matching and
 attention and the 1/8 refinement stay in float, see :func:`quantize`), calibrated on

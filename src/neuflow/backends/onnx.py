@@ -14,7 +14,7 @@ import torch
 from torch import Tensor
 
 from ..errors import FileFormatError, InputError, MissingDependencyError, MissingFileError
-from ..models import FrameFeatures, Padding
+from ..models import FrameFeatures, NeuFlow, Padding
 from ..options import PadMode
 from .base import FlowBackend, check_output
 
@@ -59,7 +59,7 @@ def resize_hint(size: tuple[int, int], export_size: tuple[int, int]) -> str:
     return f"no resize turns {h}x{w} into {eh}x{ew} (another aspect ratio): {fits}export with --dynamic (any size)"
 
 
-class OnnxFlowModel(FlowBackend):
+class OnnxBackend(FlowBackend):
     """An exported NeuFlow run by ONNX Runtime; called like the network: ``model(img0, img1) -> flow``.
 
     As a :class:`~neuflow.backends.FlowBackend` it gives the full-resolution flow only
@@ -75,7 +75,7 @@ class OnnxFlowModel(FlowBackend):
         A static export needs exactly its ``input_size``; a dynamic one takes any size >= 32.
 
     Example:
-        >>> model = OnnxFlowModel("flow.onnx")  # doctest: +SKIP
+        >>> model = OnnxBackend("flow.onnx")  # doctest: +SKIP
         >>> flow = estimate_flow(img0, img1, model=model)  # doctest: +SKIP
     """
 
@@ -122,7 +122,8 @@ class OnnxFlowModel(FlowBackend):
             raise InputError(f"{self.path} was exported for {self.input_size[0]}x{self.input_size[1]} inputs (H x W), "
                              f"got {h}x{w}; {resize_hint((h, w), self.input_size)}")
         # a static export pads inside its graph; a dynamic one only takes multiples of 16
-        pad = Padding(0, 0, 0, 0) if self.input_size is not None else Padding.for_size(h, w, mode=self.padding)
+        pad = Padding(0, 0, 0, 0) if self.input_size is not None else Padding.for_size(h, w, mode=self.padding,
+                                                                                    divisor=NeuFlow.output_stride)
         x0 = pad.pad(img0.detach().float().cpu()).numpy()
         x1 = pad.pad(img1.detach().float().cpu()).numpy()
         step = b if self.batch is None else self.batch
@@ -142,3 +143,7 @@ class OnnxFlowModel(FlowBackend):
 
     def decode(self, frame0: FrameFeatures, frame1: FrameFeatures, *, output: str = "full") -> list[Tensor]:
         raise InputError("an ONNX export has no encode/decode split (streaming is False)")
+
+
+#: The name of :class:`OnnxBackend` before 0.2 (kept for one release).
+OnnxFlowModel = OnnxBackend

@@ -2,7 +2,7 @@
 
 OpenVINO fuses the network's many small elementwise operations into its convolution and matrix
 kernels and, with ``precision="bf16"``, runs them on the AMX matrix units of recent Intel CPUs.
-:class:`OpenVinoFlowModel` wraps a :class:`~neuflow.NeuFlow` and offers the same calls
+:class:`OpenVinoBackend` wraps a :class:`~neuflow.NeuFlow` and offers the same calls
 (``model(img0, img1, output=...)``, ``encode``, ``decode``) and the
 :class:`~neuflow.backends.FlowBackend` interface, so :func:`neuflow.estimate_flow`,
 :class:`neuflow.FlowStream`, ``neuflow infer --backend openvino``, ``neuflow eval`` and
@@ -48,17 +48,14 @@ from .._checks import check_image_pair
 from .._version import __version__
 from ..errors import InputError, MissingDependencyError
 from ..models import FrameFeatures, NeuFlow, Padding
-from ..options import FLOW_OUTPUTS, PADDINGS, PadMode, check_choice
-from ..precision import cpu_has_native_bf16, warn_if_emulated_bf16
-from .base import FlowBackend
+from ..options import FLOW_OUTPUTS, PadMode
+from ..precision import cpu_has_native_bf16
+from .base import FlowBackend, check_output
 from .ovcache import DEFAULT_MAX_BYTES, GraphCache
 from .tracing import cpu_copy, onnx_export
 
-#: The precisions this backend takes (OpenVINO's inference precision hint; no fp16 on the CPU;
-#: ``"int8"``: NNCF post-training quantization, :mod:`neuflow.backends.int8`).
-OPENVINO_PRECISIONS = ("auto", "fp32", "bf16", "int8")
 _HINTS = {"fp32": "f32", "bf16": "bf16"}
-#: Environment variable naming the default ``cache_dir`` of :class:`OpenVinoFlowModel`.
+#: Environment variable naming the default ``cache_dir`` of :class:`OpenVinoBackend`.
 CACHE_ENV = "NEUFLOW_OPENVINO_CACHE"
 
 
@@ -71,19 +68,23 @@ def _import_openvino() -> Any:
     return openvino
 
 
-def resolve_openvino_precision(precision: str) -> str:
-    """``"auto"`` -> ``"bf16"`` on CPUs with native bfloat16 (AMX, AVX512-BF16), else ``"fp32"``; warns
-    (once) for ``"bf16"`` on a CPU that emulates it."""
-    check_choice("precision", precision, OPENVINO_PRECISIONS, subject="the OpenVINO backend's ")
-    warn_if_emulated_bf16(precision)
-    if precision == "auto":
-        return "bf16" if cpu_has_native_bf16() else "fp32"
-    return precision
+_core_lock = threading.Lock()
+_core: Any = None
 
 
-def _check_options(output: str, padding: str) -> None:
-    check_choice("output", output, FLOW_OUTPUTS, subject="the OpenVINO backend's ")
-    check_choice("padding", padding, PADDINGS)
+def _shared_core(ov: Any) -> Any:
+    """The process's one ``openvino.Core``, made on first use and kept to the end of the process.
+
+    Every backend compiles through it (properties go with each ``compile_model`` call). A ``Core``
+    per backend unloaded OpenVINO's CPU plugin when the last one was garbage-collected, and a
+    later ``fork`` (a DataLoader worker, a subprocess) then crashed the process with SIGSEGV or gave
+    its child corrupted memory: the plugin's fork handlers had gone with it.
+    """
+    global _core
+    with _core_lock:
+        if _core is None:
+            _core = ov.Core()
+        return _core
 
 
 def _identity(net: NeuFlow, openvino_version: str) -> str:
@@ -134,12 +135,20 @@ class _Pair(nn.Module):
         return self.model(img0, img1, output=self.output, padding=self.padding)[-1]
 
 
-class OpenVinoFlowModel(FlowBackend):
+#: The precisions the constructor takes (resolved: ``"auto"`` is :func:`~neuflow.backends.open_backend`'s).
+_PRECISIONS = ("fp32", "bf16", "int8")
+
+
+class OpenVinoBackend(FlowBackend):
     """A NeuFlow run by OpenVINO on the CPU, called like the PyTorch model.
+
+    Build one with :func:`neuflow.backends.open_backend` (``backend="openvino"``), which resolves
+    ``precision="auto"`` (bf16 on CPUs with native bfloat16, else fp32) and checks it; this
+    constructor takes the precision as resolved.
 
     Args:
         model: the network (copied to CPU float32 in eval mode; not modified).
-        precision: ``"auto"`` (bf16 on CPUs with native bfloat16, else fp32), ``"fp32"``,
+        precision: ``"fp32"``,
             ``"bf16"`` (OpenVINO's inference precision hint) or ``"int8"`` (each graph quantized by
             NNCF on its first use, calibrated on synthetic pairs: :mod:`neuflow.backends.int8`;
             the rest of the graph in bf16 where the CPU has it, else fp32).
@@ -160,7 +169,7 @@ class OpenVinoFlowModel(FlowBackend):
     threads may share one object.
 
     Example:
-        >>> fast = OpenVinoFlowModel(neuflow.load_model(None))  # doctest: +SKIP
+        >>> fast = open_backend(neuflow.load_model(None), backend="openvino")  # doctest: +SKIP
         >>> flow = neuflow.estimate_flow(img0, img1, model=fast)  # doctest: +SKIP
     """
 
@@ -169,14 +178,18 @@ class OpenVinoFlowModel(FlowBackend):
     outputs = FLOW_OUTPUTS
     device = torch.device("cpu")
 
-    def __init__(self, model: NeuFlow, *, precision: str = "auto", threads: int | None = None,
+    def __init__(self, model: NeuFlow, *, precision: str = "fp32", threads: int | None = None,
                  cache_dir: str | os.PathLike | None = None, cache_max_bytes: int = DEFAULT_MAX_BYTES) -> None:
         ov = _import_openvino()
         if not isinstance(model, NeuFlow):
             raise InputError(f"model must be a neuflow.NeuFlow, got {type(model).__name__}")
         if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
             raise InputError(f"threads must be a positive integer or None, got {threads!r}")
-        self.precision = resolve_openvino_precision(precision)
+        if precision not in _PRECISIONS:  # "auto" is resolved by open_backend, which knows the CPU
+            raise InputError(f"OpenVinoBackend precision must be {', '.join(map(repr, _PRECISIONS))}, got "
+                             f"{precision!r}; for 'auto' use neuflow.backends.open_backend(model, "
+                             "backend='openvino')")
+        self.precision = precision
         if self.precision == "int8":
             from .int8 import import_nncf
 
@@ -185,7 +198,7 @@ class OpenVinoFlowModel(FlowBackend):
         self.threads = threads or torch.get_num_threads()
         self.net = cpu_copy(model)
         self.config = dict(model.config)
-        self._ov, self._core = ov, ov.Core()
+        self._ov, self._core = ov, _shared_core(ov)
         self._compiled: dict[tuple, Any] = {}
         if cache_dir is None and os.environ.get(CACHE_ENV):
             cache_dir = os.environ[CACHE_ENV]
@@ -284,18 +297,17 @@ class OpenVinoFlowModel(FlowBackend):
     def encode(self, img: Tensor, *, padding: str = "sintel", context: bool = True) -> FrameFeatures:
         """As :meth:`neuflow.NeuFlow.encode`: the per-frame features (CPU float32 tensors)."""
         check_image_pair(img, img)
-        _check_options("full", padding)
         b, _, h, w = img.shape
+        pad = Padding.for_size(h, w, mode=padding, divisor=NeuFlow.output_stride)  # checks the mode
         with self._lock:
             compiled = self._compile(("encode", b, h, w, padding, context),
                                      lambda: _Encoder(self.net, padding, context), [(b, 3, h, w)], ["img"])
             out = self._run(compiled, [img])
-        return FrameFeatures(s8=out[0], s16=out[1], context=out[2] if context else None,
-                             padding=Padding.for_size(h, w, mode=padding))
+        return FrameFeatures(s8=out[0], s16=out[1], context=out[2] if context else None, padding=pad)
 
     def decode(self, frame0: FrameFeatures, frame1: FrameFeatures, *, output: str = "full") -> list[Tensor]:
         """As :meth:`neuflow.NeuFlow.decode` for ``output="full"`` or ``"s8"``."""
-        _check_options(output, "sintel")
+        check_output(self, output)
         if frame0.s8.shape != frame1.s8.shape or frame0.padding != frame1.padding:
             raise InputError(f"the two frames have different sizes: features {list(frame0.s8.shape)} "
                              f"and {list(frame1.s8.shape)}")
@@ -314,8 +326,9 @@ class OpenVinoFlowModel(FlowBackend):
     def __call__(self, img0: Tensor, img1: Tensor, *, output: str = "full", padding: str = "sintel") -> list[Tensor]:
         """As :meth:`neuflow.NeuFlow.forward` in eval mode, for ``output="full"`` or ``"s8"``."""
         check_image_pair(img0, img1)
-        _check_options(output, padding)
+        check_output(self, output)
         b, _, h, w = img0.shape
+        Padding.for_size(h, w, mode=padding, divisor=NeuFlow.output_stride)  # checks the mode before compiling
         with self._lock:
             compiled = self._compile(("pair", b, h, w, padding, output), lambda: _Pair(self.net, padding, output),
                                      [(b, 3, h, w)] * 2, ["img0", "img1"])
@@ -324,3 +337,7 @@ class OpenVinoFlowModel(FlowBackend):
     def pair(self, img0: Tensor, img1: Tensor, *, output: str = "full", padding: PadMode = "sintel") -> list[Tensor]:
         """The :class:`~neuflow.backends.FlowBackend` pair call: the same as calling the model."""
         return self(img0, img1, output=output, padding=padding)
+
+
+#: The name of :class:`OpenVinoBackend` before 0.2 (kept for one release).
+OpenVinoFlowModel = OpenVinoBackend

@@ -4,85 +4,62 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import weakref
-from typing import Iterator, Literal
+from typing import Iterator
 
 import torch
 from torch import Tensor
 
-from ..errors import InputError
 from ..models import FrameFeatures, NeuFlow
-from ..options import COMPUTE_PRECISIONS, DTYPES, FLOW_OUTPUTS, PadMode, Precision, check_choice
-from ..precision import (autocast, prepare_for_inference, resolve_device, resolve_precision,
-                         warn_if_emulated_bf16)
+from ..options import DTYPES, FLOW_OUTPUTS, Cast, ComputePrecision, PadMode
+from ..precision import autocast, prepare_for_inference
 from .base import FlowBackend
 
-#: ``"weights"``: run a copy whose weights are in the precision (channels-last; the fast path).
-#: ``"autocast"``: run the model itself, float32 weights, under ``torch.autocast`` (evaluation, training).
-CastMode = Literal["weights", "autocast"]
+#: ``"weights"``: run weights in the precision (a converted, channels-last copy unless the model
+#: already has them; the fast path). ``"autocast"``: float32 weights under ``torch.autocast``.
+CastMode = Cast
 
 
 class TorchBackend(FlowBackend):
-    """A NeuFlow run by PyTorch.
+    """A NeuFlow run by PyTorch. Build one with :func:`neuflow.backends.open_backend`, which resolves
+    the arguments; this constructor takes them as resolved and checks none of them.
 
     Args:
         model: the network: a :class:`~neuflow.NeuFlow`, or a module with its call signature
-            (``forward(img0, img1, *, output, padding) -> list of flows``). With ``cast="weights"``
-            it is used as is when its weights already are in the resolved precision on ``device``,
-            else a converted copy is run (:func:`~neuflow.precision.prepare_for_inference`; the
-            given model is never changed); with ``cast="autocast"`` it is always used as is.
+            (``forward(img0, img1, *, output, padding) -> list of flows``). It is used as is when its
+            weights already are as ``cast`` wants them on ``device`` (``"weights"``: in the dtype of
+            ``precision``; ``"autocast"``: float32), else a converted copy is run
+            (:func:`~neuflow.precision.prepare_for_inference`; the given model is never changed).
         device: where to run; None: the model's device.
-        precision: ``"auto"`` (resolved for the device, see :mod:`neuflow.precision`), ``"fp32"``,
-            ``"bf16"`` or ``"fp16"`` (CUDA).
+        precision: a concrete precision, ``"fp32"``, ``"bf16"`` or ``"fp16"``.
         cast: how the precision is applied, see :data:`CastMode`.
-        weak_model: hold ``model`` through a weak reference where it is run as is (a converted copy
-            is always held): for a cache that must not keep a caller's model alive
-            (:mod:`neuflow.backends.cache`). Calls after the model is gone raise ``RuntimeError``.
 
     Every call runs in inference mode and eval mode. A model found in train mode is run as an
     eval-mode copy made for that call: the caller's model (its mode, its BatchNorm running
     statistics) is never changed, so threads may share one model.
 
     Example:
-        >>> backend = TorchBackend(neuflow.neuflow_test(), device="cpu", precision="fp32")  # doctest: +SKIP
-        >>> flow = backend.pair(img0, img1)[-1]  # doctest: +SKIP
+        >>> import neuflow
+        >>> backend = TorchBackend(neuflow.models.neuflow_test(), device=torch.device("cpu"), precision="fp32")
+        >>> img = torch.rand(1, 3, 64, 96) * 255
+        >>> backend.pair(img, img)[-1].shape
+        torch.Size([1, 2, 64, 96])
     """
 
     name = "torch"
     streaming = True
     outputs = FLOW_OUTPUTS
 
-    def __init__(self, model: NeuFlow, *, device: str | torch.device | None = None, precision: Precision = "auto",
-                 cast: CastMode = "weights", weak_model: bool = False) -> None:
-        if not isinstance(model, torch.nn.Module):
-            raise InputError(f"model must be a neuflow.NeuFlow (a torch.nn.Module), got {type(model).__name__}")
-        check_choice("cast", cast, ("weights", "autocast"))
+    def __init__(self, model: NeuFlow, *, device: torch.device | None = None, precision: ComputePrecision = "fp32",
+                 cast: Cast = "weights") -> None:
         param = next(model.parameters())
-        self.device = resolve_device(device) if device is not None else param.device
-        if cast == "autocast":
-            self.precision = "fp32" if precision == "auto" else precision
-            check_choice("precision", self.precision, COMPUTE_PRECISIONS)
-            warn_if_emulated_bf16(self.precision, self.device)
-            if param.device != self.device:
-                raise InputError(f"the model is on {param.device}; with cast='autocast' it runs where it is, "
-                                 f"not on {self.device}")
-        else:
-            self.precision = resolve_precision(precision, self.device)
-            if not (param.dtype == DTYPES[self.precision] and param.device == self.device):
-                model = prepare_for_inference(model, precision=self.precision, device=self.device)  # a copy
-                weak_model = False  # the copy is this backend's own
-        self.cast = cast
-        self._network: NeuFlow | weakref.ref = weakref.ref(model) if weak_model else model
-
-    @property
-    def network(self) -> NeuFlow:
-        """The network this backend runs (the model itself, or its converted copy)."""
-        if not isinstance(self._network, weakref.ref):
-            return self._network
-        net = self._network()
-        if net is None:
-            raise RuntimeError("the model of this TorchBackend has been deleted (it was held weakly)")
-        return net
+        self.device = torch.device(device) if device is not None else param.device
+        self.precision, self.cast = precision, cast
+        dtype = DTYPES[precision] if cast == "weights" else torch.float32
+        if not (param.dtype == dtype and param.device == self.device):  # a copy; the model is not changed
+            model = prepare_for_inference(model, precision=precision if cast == "weights" else "fp32",
+                                          device=self.device, channels_last=cast == "weights")
+        #: The network this backend runs (the model itself, or its converted copy).
+        self.network: NeuFlow = model
 
     @contextlib.contextmanager
     def _running(self) -> Iterator[NeuFlow]:
@@ -99,8 +76,7 @@ class TorchBackend(FlowBackend):
                 yield net
 
     def pair(self, img0: Tensor, img1: Tensor, *, output: str = "full", padding: PadMode = "sintel") -> list[Tensor]:
-        """As :meth:`neuflow.NeuFlow.forward` in eval mode, for ``output="full"`` or ``"s8"``."""
-        check_choice("output", output, self.outputs)
+        """As :meth:`neuflow.NeuFlow.forward` in eval mode (which checks ``output`` and the images)."""
         with self._running() as net:
             return net(img0, img1, output=output, padding=padding)
 
@@ -110,7 +86,6 @@ class TorchBackend(FlowBackend):
             return net.encode(img, padding=padding, context=context)
 
     def decode(self, frame0: FrameFeatures, frame1: FrameFeatures, *, output: str = "full") -> list[Tensor]:
-        """As :meth:`neuflow.NeuFlow.decode`, for ``output="full"`` or ``"s8"``."""
-        check_choice("output", output, self.outputs)
+        """As :meth:`neuflow.NeuFlow.decode`."""
         with self._running() as net:
             return net.decode(frame0, frame1, output=output)

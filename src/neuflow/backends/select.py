@@ -1,23 +1,34 @@
-"""Choosing and opening a backend: the one place where backend, device and precision are resolved."""
+"""Choosing and opening a backend: the one place where backend, device, precision and cast are resolved.
+
+:func:`open_backend` is the front door: the API, ``neuflow infer``, ``neuflow eval``,
+:func:`neuflow.evaluate.evaluate` and ``neuflow bench`` get their backend from it. It resolves the
+four choices once (:func:`resolve`) and hands the concrete values to a backend's constructor,
+which checks none of them again.
+"""
 
 from __future__ import annotations
 
 import importlib.util
 import os
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 
 from ..errors import InputError
-from ..options import BACKENDS, Precision, check_choice
-from ..precision import resolve_device
+from ..options import BACKENDS, CASTS, Cast, Precision, check_choice
+from ..precision import cpu_has_native_bf16, resolve_device, resolve_precision, warn_if_emulated_bf16
 from .base import FlowBackend, FunctionBackend
+from .cache import cached_backend
 from .pytorch import TorchBackend
 
 #: ``backend="auto"`` in ``neuflow infer`` compiles with OpenVINO from this many frames on (or for a
 #: camera): at 384x512 OpenVINO saves about 40 ms per frame (Sapphire Rapids, bf16), so 50 frames repay
 #: about 2 s: a size read from the disk cache (about 1 s); a cold export and compilation (7-10 s) needs more.
 AUTO_OPENVINO_MIN_FRAMES = 50
+#: The precisions the OpenVINO backend takes (its inference precision hint; no fp16 on the CPU;
+#: ``"int8"``: NNCF post-training quantization, :mod:`neuflow.backends.int8`).
+OPENVINO_PRECISIONS = ("auto", "fp32", "bf16", "int8")
 
 
 def openvino_available() -> bool:
@@ -25,13 +36,13 @@ def openvino_available() -> bool:
     return importlib.util.find_spec("openvino") is not None
 
 
-def resolve_backend(backend: str, device: torch.device, *, onnx: bool = False, prefer_openvino: bool = True,
+def resolve_backend(backend: str, device: torch.device, *, onnx: bool = False, prefer_openvino: bool = False,
                     precision: str = "auto") -> str:
     """The concrete backend for ``backend`` (one of :data:`neuflow.options.BACKENDS`).
 
     ``"auto"``: ``"onnxruntime"`` when an ONNX file is given (``onnx``), else ``"openvino"`` for a
-    CPU run when OpenVINO is installed and ``prefer_openvino`` (or ``precision="int8"``, which only
-    OpenVINO runs), else ``"torch"``.
+    CPU run when OpenVINO is installed and ``prefer_openvino`` (``neuflow infer`` for long inputs),
+    or for ``precision="int8"`` (which only OpenVINO runs), else ``"torch"``.
     """
     check_choice("backend", backend, BACKENDS)
     if backend != "auto":
@@ -43,95 +54,138 @@ def resolve_backend(backend: str, device: torch.device, *, onnx: bool = False, p
     return "openvino" if device.type == "cpu" and prefer_openvino and openvino_available() else "torch"
 
 
+@dataclass(frozen=True)
+class Resolved:
+    """The concrete choices of one call path: ``backend`` (``"torch"``, ``"openvino"``), the ``device``,
+    the ``precision`` (``"fp32"``, ``"bf16"``, ``"fp16"``, ``"int8"``) and, for PyTorch, the ``cast``
+    (:data:`neuflow.options.CASTS`)."""
+
+    backend: str
+    device: torch.device
+    precision: str
+    cast: str
+
+
+def _openvino_precision(precision: str) -> str:
+    check_choice("precision", precision, OPENVINO_PRECISIONS, subject="the OpenVINO backend's ")
+    warn_if_emulated_bf16(precision)
+    if precision == "auto":
+        return "bf16" if cpu_has_native_bf16() else "fp32"
+    return precision
+
+
+def resolve(model: torch.nn.Module | None, *, backend: str = "auto", device: str | torch.device | None = None,
+            precision: Precision = "auto", cast: Cast | None = None, prefer_openvino: bool = False) -> Resolved:
+    """Resolve backend, device, precision and cast for a PyTorch ``model`` (None: one loaded afterwards).
+
+    Args:
+        backend: one of :data:`neuflow.options.BACKENDS` (not ``"onnxruntime"``, which needs a file).
+        device: None: ``model``'s device, or CUDA when available for a model loaded afterwards.
+        precision: ``"auto"`` (the device's fastest, :mod:`neuflow.precision`; for OpenVINO bf16 on
+            CPUs with native bfloat16) or a precision.
+        cast: ``"weights"`` (the default, None: weights in the precision, a converted channels-last
+            copy unless the model already has them: the fast path, and the same numbers for a model
+            loaded here and a caller's) or ``"autocast"`` (float32 weights under ``torch.autocast``:
+            the evaluation protocol).
+        prefer_openvino: let ``backend="auto"`` pick OpenVINO on the CPU.
+
+    Raises:
+        InputError: an unknown name, a CUDA device without a GPU, int8 or OpenVINO off the CPU,
+            fp16 on the CPU.
+    """
+    check_choice("backend", backend, BACKENDS)
+    if cast is not None:
+        check_choice("cast", cast, CASTS)
+    if backend == "onnxruntime":
+        raise InputError("backend 'onnxruntime' needs an ONNX file (onnx=FILE, --onnx FILE) or an OnnxBackend")
+    if device is not None or model is None:
+        dev = resolve_device(device)
+    else:
+        dev = next(model.parameters()).device
+    if precision == "int8" and (backend == "torch" or dev.type != "cpu"):
+        raise InputError(f"precision 'int8' runs on the OpenVINO backend on the CPU; got backend {backend!r} on "
+                         f"{str(dev)!r}: use backend 'openvino' (or 'auto') on the CPU, or 'bf16' / 'fp16' with "
+                         "PyTorch")
+    name = resolve_backend(backend, dev, prefer_openvino=prefer_openvino, precision=precision)
+    if name == "openvino":
+        if dev.type != "cpu":
+            raise InputError(f"backend 'openvino' runs on the CPU; got device {str(dev)!r}")
+        return Resolved("openvino", dev, _openvino_precision(precision), "weights")
+    return Resolved("torch", dev, resolve_precision(precision, dev), cast or "weights")
+
+
 def as_backend(model: Any, *, device: str | torch.device | None = None) -> FlowBackend:
-    """``model`` as a :class:`FlowBackend`: a backend as is, a NeuFlow (any ``torch.nn.Module``) as an
-    fp32 :class:`TorchBackend` that runs it where it is, any other callable as a :class:`FunctionBackend`."""
+    """A ready backend as is, any other callable ``(img0, img1) -> flow`` as a :class:`FunctionBackend`."""
     if isinstance(model, FlowBackend):
         return model
-    if isinstance(model, torch.nn.Module):
-        return TorchBackend(model, precision="fp32", cast="autocast")
-    if callable(model):
-        return FunctionBackend(model, device=device)
+    if callable(model) and not isinstance(model, torch.nn.Module):
+        return FunctionBackend(model, device=torch.device(device or "cpu"))
     raise InputError(f"model must be a neuflow.NeuFlow, a backend or a flow function, got {type(model).__name__}")
+
+
+def build(model: torch.nn.Module, choice: Resolved) -> FlowBackend:
+    """The backend of ``choice`` running ``model`` (:class:`TorchBackend` or :class:`OpenVinoBackend`)."""
+    if choice.backend == "openvino":
+        from .openvino import OpenVinoBackend
+
+        return OpenVinoBackend(model, precision=choice.precision)  # type: ignore[arg-type]
+    return TorchBackend(model, device=choice.device, precision=choice.precision,  # type: ignore[arg-type]
+                        cast=choice.cast)  # type: ignore[arg-type]
 
 
 def open_backend(model: Any = None, *, weights: str | os.PathLike | None = None, onnx: str | os.PathLike | None = None,
                  backend: str = "auto", device: str | torch.device | None = None, precision: Precision = "auto",
-                 prefer_openvino: bool = True, lazy_openvino: bool = False, weak_model: bool = False) -> FlowBackend:
-    """The backend a call path runs, with its backend, device and precision resolved once.
+                 cast: Cast | None = None, prefer_openvino: bool = False, cache: bool = False) -> FlowBackend:
+    """The backend a call path runs, with its backend, device, precision and cast resolved once.
 
     Args:
-        model: a :class:`~neuflow.NeuFlow`, a ready :class:`FlowBackend` (used as is), any flow
-            function ``(img0, img1) -> flow``, or None to load ``weights`` (or ``onnx``).
-        weights: checkpoint for a model loaded here; None = the bundled default weights.
+        model: a :class:`~neuflow.NeuFlow` (never changed: it runs as is where it can, else as a
+            converted copy), a ready :class:`FlowBackend` (used as is), any flow function
+            ``(img0, img1) -> flow``, or None to load ``weights`` (or ``onnx``).
+        weights: checkpoint path or registry name for a model loaded here; None = the bundled default.
         onnx: an ONNX file (from ``neuflow export onnx``) for the ``onnxruntime`` backend.
         backend: one of :data:`neuflow.options.BACKENDS`; see :func:`resolve_backend`. A ready
             backend or a flow function is run as given, whatever this says.
         device: where to run; default: the model's device, or cuda when available for a loaded model.
         precision: ``"auto"`` or a precision; resolved for the device (see :mod:`neuflow.precision`).
-        prefer_openvino: let ``"auto"`` pick OpenVINO on the CPU (``neuflow infer`` does for long inputs only).
-        lazy_openvino: where ``"auto"`` picks OpenVINO (not for int8), return a
-            :class:`~neuflow.backends.switching.SwitchingBackend`: PyTorch until a size has been called
-            often enough to pay for its compilation (:func:`neuflow.estimate_flow`'s default).
-        weak_model: hold a given ``model`` that PyTorch runs as is through a weak reference (see
-            :class:`TorchBackend`): for the API's cache (:mod:`.cache`), which must not keep it alive.
+        cast: how PyTorch applies the precision (:data:`neuflow.options.CASTS`; see :func:`resolve`).
+        prefer_openvino: let ``"auto"`` pick OpenVINO on the CPU (``neuflow infer`` does for long inputs).
+        cache: keep a backend of loaded weights for the next call with the same file and resolved
+            choices (:mod:`.cache`; the API's calls). A given model or backend is never cached.
+
+    Example:
+        >>> import neuflow
+        >>> backend = open_backend(neuflow.models.neuflow_test(), backend="torch", device="cpu", precision="fp32")
+        >>> backend.name, backend.precision, backend.cast
+        ('torch', 'fp32', 'weights')
     """
-    check_choice("backend", backend, BACKENDS)
     if model is not None and (weights is not None or onnx is not None):
         raise InputError("give model or weights, not both")
     if onnx is not None:
         if weights is not None:
             raise InputError("give --weights (PyTorch) or --onnx (ONNX Runtime), not both")
+        check_choice("backend", backend, BACKENDS)
         if backend not in ("auto", "onnxruntime"):
             raise InputError(f"an ONNX file runs with backend 'onnxruntime', got backend {backend!r}")
-        from .onnx import OnnxFlowModel
+        from .onnx import OnnxBackend
 
-        model = OnnxFlowModel(onnx)
-    if isinstance(model, FlowBackend) or (model is not None and not isinstance(model, torch.nn.Module)):
+        model = OnnxBackend(onnx)
+    if model is not None and not isinstance(model, torch.nn.Module):
         ready = as_backend(model, device=device)
         if precision not in ("auto", ready.precision):
             raise InputError(f"precision={precision!r} needs a PyTorch model; the given {ready.name} model runs in "
                              f"{ready.precision}, as built")
         return ready
-    if backend == "onnxruntime":
-        raise InputError("backend 'onnxruntime' needs an ONNX file (--onnx FILE) or an OnnxFlowModel")
-    given_model = model
+    choice = resolve(model, backend=backend, device=device, precision=precision, cast=cast,
+                     prefer_openvino=prefer_openvino)
     if model is None:
-        from ..checkpoint import load_model
+        from ..builders import load_model
 
-        dev = resolve_device(device)  # resolved once for this call path
-        model = load_model(weights, device=dev)
-    else:
-        dev = resolve_device(device) if device is not None else next(model.parameters()).device
-    if precision == "int8" and (backend == "torch" or dev.type != "cpu"):
-        raise InputError(f"precision 'int8' runs on the OpenVINO backend on the CPU; got backend {backend!r} on "
-                         f"{str(dev)!r}: use backend 'openvino' (or 'auto') on the CPU, or 'bf16' / 'fp16' with "
-                         "PyTorch")
-    if resolve_backend(backend, dev, prefer_openvino=prefer_openvino, precision=precision) == "openvino":
-        if dev.type != "cpu":
-            raise InputError(f"backend 'openvino' runs on the CPU; got device {str(device or dev)!r}")
-        from .openvino import OpenVinoFlowModel
-
-        if lazy_openvino and backend == "auto" and precision != "int8":
-            return _switching(model, dev, precision, loaded=given_model is None,
-                              weak_model=weak_model and given_model is not None)
-        return OpenVinoFlowModel(model, precision=precision)
-    return TorchBackend(model, device=dev, precision=precision, weak_model=weak_model and given_model is not None)
+        def load() -> FlowBackend:
+            return build(load_model(weights, device=choice.device), choice)
+        return cached_backend(load, weights, choice) if cache else load()
+    return build(model, choice)
 
 
-def _switching(model: torch.nn.Module, device: torch.device, precision: Precision, *, loaded: bool,
-               weak_model: bool) -> FlowBackend:
-    """PyTorch now, OpenVINO for sizes called often (:mod:`.switching`). A model loaded here is kept
-    for the later compilation; a caller's model only through a weak reference (it may be gone by then),
-    and with ``weak_model`` PyTorch's hold on it is weak too."""
-    import weakref
-
-    from .openvino import OpenVinoFlowModel
-    from .switching import SwitchingBackend
-
-    ref = (lambda m=model: m) if loaded else weakref.ref(model)
-
-    def make() -> FlowBackend | None:
-        source = ref()
-        return None if source is None else OpenVinoFlowModel(source, precision=precision)
-    return SwitchingBackend(TorchBackend(model, device=device, precision=precision, weak_model=weak_model), make)
+__all__ = ["AUTO_OPENVINO_MIN_FRAMES", "OPENVINO_PRECISIONS", "Resolved", "as_backend", "build",
+           "open_backend", "openvino_available", "resolve", "resolve_backend"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import gc
 import os
@@ -79,7 +80,8 @@ class MemoryMeter:
             self._proc = subprocess.Popen([sys.executable, "-c", "from neuflow.bench.memory import worker_main; "
                                            "worker_main()"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                           env=env)
-            self._send({k: m.to("cpu") for k, m in models.items()}, threads)  # waits until the worker is up
+            # copies: the caller's models are not moved; waits until the worker is up
+            self._send({k: copy.deepcopy(m).cpu() for k, m in models.items()}, threads)
 
     def _send(self, *message: Any) -> Any:
         assert self._proc is not None and self._proc.stdin is not None and self._proc.stdout is not None
@@ -106,7 +108,7 @@ class MemoryMeter:
         """Peak memory increase of one call of ``job`` (MB). The first job of each method, backend and
         precision is preceded by a small call (64x64; 128x128 for RAFT, whose correlation pyramid needs
         it) whose one-time allocations (thread pools, kernel caches) would otherwise be counted."""
-        key = (job.method, job.backend, job.precision)
+        key = (job.method, job.backend, job.cast, job.precision)
         if key not in self._primed:
             self._primed.add(key)
             side = 128 if job.method.startswith("raft") else 64

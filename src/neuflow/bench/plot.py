@@ -29,7 +29,8 @@ def plot_epe_vs_fps(report: BenchReport, path: str | os.PathLike, *, size: tuple
     ax = fig.add_subplot()
     for i, r in enumerate(rows):
         classical = r.method in CLASSICAL_PEERS
-        label = r.method if classical else " ".join([r.method] + [r.backend] * (r.backend != "eager") + [r.precision]
+        how = [] if (r.backend, r.cast) == ("torch", "autocast") else [r.backend] + [r.cast] * (r.cast != "-")
+        label = r.method if classical else " ".join([r.method, *how, r.precision]
                                                     + [f"+ {r.refine}"] * (r.refine != "none"))
         ax.scatter(r.fps, r.epe, s=40, color="tab:blue" if classical else "tab:red")
         ax.annotate(label, (r.fps, r.epe), textcoords="offset points", xytext=(5, 4 - 11 * (i % 3)), fontsize=8)

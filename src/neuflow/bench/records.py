@@ -12,7 +12,7 @@ import torch
 
 from .._fileio import atomic_path
 from ..errors import InputError
-from ..options import BENCH_BACKENDS, BENCH_PRECISIONS, FLOW_OUTPUTS, REFINES
+from ..options import BENCH_BACKENDS, BENCH_PRECISIONS, CASTS, FLOW_OUTPUTS, REFINES, check_choice
 
 #: The paper's timing sizes as (height, width): 960x540, 1024x436, 512x384 (W x H in the paper).
 PAPER_SIZES = ((540, 960), (436, 1024), (384, 512))
@@ -20,10 +20,11 @@ PAPER_SIZES = ((540, 960), (436, 1024), (384, 512))
 CLASSICAL_PEERS = ("dis_ultrafast", "dis_fast", "dis_medium", "farneback")
 PEERS = (*CLASSICAL_PEERS, "raft_large", "raft_small")
 MODES = ("pair", "stream")
-#: How the PyTorch network runs, see :data:`neuflow.options.BENCH_BACKENDS`: "eager" (the fp32
-#: model under ``torch.autocast``), "prepared" (weights in the precision, channels-last) or
-#: "openvino" (:class:`neuflow.backends.openvino.OpenVinoFlowModel`, CPU; fp32 or bf16).
+#: The backends NeuFlow is timed on, :data:`neuflow.options.BENCH_BACKENDS`: "torch" (PyTorch, with each
+#: cast of :data:`neuflow.options.CASTS`) or "openvino" (:class:`neuflow.backends.openvino.OpenVinoBackend`, CPU).
 BACKENDS = BENCH_BACKENDS
+#: 0.1's bench backends, now a cast of the torch backend (accepted by ``neuflow bench --backend`` for one release).
+DEPRECATED_BACKENDS = {"eager": "autocast", "prepared": "weights"}
 OUTPUTS = FLOW_OUTPUTS
 #: fp32, bf16, fp16 and int8 (int8: the openvino backend only; other backends skip it).
 PRECISIONS = BENCH_PRECISIONS
@@ -33,6 +34,11 @@ PRECISIONS = BENCH_PRECISIONS
 class BenchConfig:
     """What to measure. Sizes are (height, width); ``threads`` None keeps torch's setting.
 
+    ``casts``: how the torch backend applies each precision, a row each (:data:`neuflow.options.CASTS`:
+    ``"autocast"``, the fp32 model under ``torch.autocast``, 0.1's backend "eager"; ``"weights"``,
+    weights in the precision, channels-last, 0.1's "prepared" and the library's default for loaded
+    weights); the openvino backend has one row per precision.
+
     ``refines``: the stages after the network to time, a row each (:data:`neuflow.options.REFINES`;
     ``"auto"`` is what the weights registry records for each model's weights, and a setting that
     comes out as one already listed is measured once). A refinement runs on the full output only."""
@@ -41,7 +47,8 @@ class BenchConfig:
     modes: tuple[str, ...] = ("pair",)
     outputs: tuple[str, ...] = ("full",)
     precisions: tuple[str, ...] = ("fp32",)
-    backends: tuple[str, ...] = ("eager",)
+    backends: tuple[str, ...] = ("torch",)
+    casts: tuple[str, ...] = ("autocast",)
     device: str = "cpu"
     threads: int | None = None
     batch: int = 1
@@ -56,12 +63,17 @@ class BenchConfig:
 
     def check(self) -> None:
         """Raise :class:`InputError` on unknown names or impossible numbers."""
+        old = [b for b in self.backends if b in DEPRECATED_BACKENDS]
+        if old:
+            cast = DEPRECATED_BACKENDS[old[0]]
+            raise InputError(f"bench backend {old[0]!r} is now backend 'torch' with cast {cast!r}: "
+                             f"backends=('torch',), casts=({cast!r},) (--backend torch --cast {cast})")
         for name, values, allowed in (("mode", self.modes, MODES), ("output", self.outputs, OUTPUTS),
                                       ("precision", self.precisions, PRECISIONS), ("peer", self.peers, PEERS),
-                                      ("backend", self.backends, BACKENDS), ("refine", self.refines, REFINES)):
-            bad = [v for v in values if v not in allowed]
-            if bad:
-                raise InputError(f"unknown {name} {bad[0]!r}; expected one of {', '.join(allowed)}")
+                                      ("backend", self.backends, BACKENDS), ("cast", self.casts, CASTS),
+                                      ("refine", self.refines, REFINES)):
+            for value in values:
+                check_choice(name, value, allowed)
         for h, w in self.sizes:
             if h < 32 or w < 32:
                 raise InputError(f"benchmark sizes must be at least 32x32 (H x W), got {h}x{w}")
@@ -91,6 +103,8 @@ class BenchRecord:
     precision: str
     device: str
     batch: int
+    #: how the torch backend applies the precision, "autocast" or "weights" ("-" for other backends and peers)
+    cast: str = "-"
     #: the stage after the network: "none" or "variational" (:mod:`neuflow.variational`)
     refine: str = "none"
     median_s: float | None = None
@@ -127,15 +141,15 @@ class BenchReport:
         """The records as a markdown table, then the yardstick line."""
         def f(v: float | None, fmt: str) -> str:
             return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
-        head = ["method", "backend", "H×W", "mode", "output", "precision", "refine", "batch", "median ms", "min ms",
-                "max ms", "FPS", "time / NeuFlow", "GFLOP", "GFLOP/s", "% of matmul", "peak MB", "batch in budget", "EPE",
-                "EPE vs fp32", "note"]
+        head = ["method", "backend", "cast", "H×W", "mode", "output", "precision", "refine", "batch", "median ms",
+                "min ms", "max ms", "FPS", "time / NeuFlow", "GFLOP", "GFLOP/s", "% of matmul", "peak MB",
+                "batch in budget", "EPE", "EPE vs fp32", "note"]
         lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
         for r in self.records:
             ms = [None if v is None else 1000 * v for v in (r.median_s, r.min_s, r.max_s)]
             pct = None if r.fraction_of_matmul is None else 100 * r.fraction_of_matmul
             change = None if r.epe_change_vs_fp32 is None else 100 * r.epe_change_vs_fp32
-            cells = [r.method, r.backend, f"{r.height}×{r.width}", r.mode, r.output, r.precision, r.refine,
+            cells = [r.method, r.backend, r.cast, f"{r.height}×{r.width}", r.mode, r.output, r.precision, r.refine,
                      str(r.batch), f(ms[0], ".1f"), f(ms[1], ".1f"), f(ms[2], ".1f"), f(r.fps, ".2f"),
                      f(r.time_ratio_to_neuflow, ".3f"), f(r.gflops, ".2f"), f(r.effective_gflops_per_s, ".1f"),
                      f(pct, ".0f"), f(r.peak_mem_mb, ".0f"), f(r.max_batch_in_budget, "d"), f(r.epe, ".3f"),
@@ -163,7 +177,7 @@ class BenchReport:
 @dataclass(frozen=True)
 class Job:
     """One measurement: a method (NeuFlow variant or peer) x backend x size x batch x mode x output x precision
-    x refine (``"none"`` or ``"variational"``)."""
+    x refine (``"none"`` or ``"variational"``) x cast (the torch backend's; ``"-"`` otherwise)."""
 
     method: str
     backend: str
@@ -174,6 +188,7 @@ class Job:
     output: str = "full"
     precision: str = "fp32"
     refine: str = "none"
+    cast: str = "-"
 
     def with_batch(self, batch: int) -> "Job":
         return dataclasses.replace(self, batch=batch)

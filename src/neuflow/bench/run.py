@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import os
 import platform
 import statistics
@@ -10,7 +11,7 @@ from typing import Any, Callable, Mapping, Sequence
 import cv2
 import torch
 
-from ..backends import FlowBackend, TorchBackend
+from ..backends import FlowBackend
 from ..errors import InputError, MissingDependencyError, NeuFlowError
 from ..evaluate import evaluate
 from ..models import NeuFlow
@@ -19,7 +20,8 @@ from ..precision import cpu_features, cpu_has_native_bf16, cpu_name, warn_if_emu
 from ..variational import resolve_refine
 from .memory import MemoryMeter, max_batch_in_budget
 from .records import BenchConfig, BenchRecord, BenchReport, Job, matmul_size
-from .steps import Cache, bench_frames, count_gflops, make_step, matmul_step, neuflow_step, opencv_flow, time_step
+from .steps import (Cache, bench_backend, bench_frames, count_gflops, make_step, matmul_step, neuflow_step, opencv_flow,
+                    time_step)
 
 
 def _failure(exc: BaseException) -> str:
@@ -42,9 +44,10 @@ def _measure_size(jobs: list[Job], models: Mapping[str, NeuFlow], config: BenchC
         is_peer = job.method not in models
         rec = BenchRecord(job.method, job.backend, job.height, job.width, job.mode, job.output, job.precision,
                           "cpu" if is_peer and not job.method.startswith("raft") else device.type, job.batch,
-                          refine=job.refine)
+                          cast=job.cast, refine=job.refine)
         records.append(rec)
-        say(f"warm-up {job.method} {job.backend} {job.height}x{job.width} {job.mode} {job.output} {job.precision}"
+        how = job.backend if job.cast == "-" else f"{job.backend} {job.cast}"
+        say(f"warm-up {job.method} {how} {job.height}x{job.width} {job.mode} {job.output} {job.precision}"
             + (f" + {job.refine}" if job.refine != "none" else ""))
         try:
             step, backend = make_step(models, job, device, cache)
@@ -68,13 +71,13 @@ def _measure_size(jobs: list[Job], models: Mapping[str, NeuFlow], config: BenchC
         rec.median_s, rec.min_s, rec.max_s = statistics.median(t), min(t), max(t)
         rec.fps = rec.batch / rec.median_s
         job = Job(rec.method, rec.backend, rec.height, rec.width, rec.batch, rec.mode, rec.output, rec.precision,
-                  rec.refine)
+                  rec.refine, rec.cast)
         net = None if backend is None else backend.network
         if net is not None:
             rec.params = sum(p.numel() for p in net.parameters())
             if config.flops:  # the same arithmetic as the fp32 PyTorch network (counted by torch)
                 flop_step = step if backend.name == "torch" else neuflow_step(
-                    TorchBackend(net, precision="fp32", cast="autocast"),
+                    bench_backend(net, "torch", "fp32", "autocast"),
                     *bench_frames(job.height, job.width, batch=job.batch), job.mode, job.output)
                 rec.gflops = count_gflops(flop_step) / job.batch
                 rec.effective_gflops_per_s = rec.gflops * rec.fps
@@ -134,8 +137,9 @@ def run_benchmark(models: Mapping[str, NeuFlow], config: BenchConfig, *, accurac
     """Measure NeuFlow variants and the peers on the same frames, in one run.
 
     Args:
-        models: NeuFlow variants by name (e.g. ``{"neuflow": model}``), fp32; each is moved to
-            ``config.device`` and put in eval mode. The first one is the reference of the ratios.
+        models: NeuFlow variants by name (e.g. ``{"neuflow": model}``), fp32; each runs in eval mode on
+            ``config.device`` (as a copy where it is in train mode or elsewhere: the models are not
+            changed). The first one is the reference of the ratios.
         config: sizes, modes, outputs, precisions, backends, device, threads, repeats, peers, and
             what to measure.
         accuracy: optional dataset (dataset contract); each method's full-resolution EPE on it
@@ -157,7 +161,7 @@ def run_benchmark(models: Mapping[str, NeuFlow], config: BenchConfig, *, accurac
         raise InputError("models is empty: give at least one NeuFlow variant by name")
     load_start = _load_average()
     device = torch.device(config.device)
-    models = {k: m.to(device).eval() for k, m in models.items()}
+    models = {k: copy.deepcopy(m).eval() if m.training else m for k, m in models.items()}  # never switched
     say = progress or (lambda line: None)
     saved_threads, saved_cv = torch.get_num_threads(), cv2.getNumThreads()
     if config.threads:
@@ -170,9 +174,10 @@ def run_benchmark(models: Mapping[str, NeuFlow], config: BenchConfig, *, accurac
         precisions = yardstick_precisions(config.precisions, device) if config.yardstick else []
         refines = {name: _refines(model, config.refines) for name, model in models.items()}
         yardsticks: dict[str, list[float]] = {p: [] for p in precisions}
+        rows = [(b, c) for b in config.backends for c in (config.casts if b == "torch" else ("-",))]
         for h, w in config.sizes:
-            jobs = [Job(name, backend, h, w, config.batch, mode, output, precision, refine)
-                    for name in models for backend in config.backends for mode in config.modes
+            jobs = [Job(name, backend, h, w, config.batch, mode, output, precision, refine, cast)
+                    for name in models for backend, cast in rows for mode in config.modes
                     for output in config.outputs for precision in config.precisions
                     for refine in refines[name] if refine == "none" or output == "full"
                     if precision != "int8" or backend == "openvino"]  # int8: OpenVINO only
@@ -205,23 +210,24 @@ def run_benchmark(models: Mapping[str, NeuFlow], config: BenchConfig, *, accurac
 def _fill_epe(records: list[BenchRecord], models: Mapping[str, NeuFlow], dataset: Sequence, device: torch.device,
               cache: Cache, say: Callable[[str], None]) -> None:
     """Full-resolution EPE on ``dataset`` of every measured method, backend, precision and refinement."""
-    epe: dict[tuple[str, str, str, str], float] = {}
+    epe: dict[tuple[str, str, str, str, str], float] = {}
     for rec in records:
-        key = (rec.method, rec.backend, rec.precision, rec.refine)
+        key = (rec.method, rec.backend, rec.cast, rec.precision, rec.refine)
         if rec.median_s is None or rec.output != "full" or rec.method.startswith("raft"):
             continue
         if key not in epe:
             say(f"accuracy {' '.join(key)}")
             if rec.method in models:
-                result = evaluate(cache[key[:3]], dataset, progress=False, refine=rec.refine)
+                result = evaluate(cache[key[:4]], dataset, progress=False, refine=rec.refine)
             else:
                 result = evaluate(opencv_flow(rec.method), dataset, progress=False)
             epe[key] = result.metrics["epe"]
         rec.epe = epe[key]
-    for rec in records:  # the change against fp32: the same backend's fp32 row, else the first fp32 row
+    for rec in records:  # the change against fp32: the same backend's (and cast's) fp32 row, else the first
         if rec.epe is None or rec.method not in models:
             continue
-        refs = [(r.backend != rec.backend, r.epe) for r in records if r.method == rec.method and r.precision == "fp32"
+        refs = [((r.backend, r.cast) != (rec.backend, rec.cast), r.epe) for r in records
+                if r.method == rec.method and r.precision == "fp32"
                 and r.refine == rec.refine and r.epe is not None and r.epe > 0]
         if refs:
             rec.epe_change_vs_fp32 = rec.epe / min(refs, key=lambda x: x[0])[1] - 1

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import statistics
 import time
+import warnings
 from typing import Callable, Mapping
 
 import cv2
@@ -13,13 +14,12 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from ..backends import FlowBackend, FlowFn, TorchBackend
+from ..backends import FlowBackend, FlowFn, open_backend
 from ..errors import InputError
 from ..models import NeuFlow
 from ..options import BENCH_BACKENDS, DTYPES, check_choice
-from ..precision import prepare_for_inference
 from ..variational import VariationalParams, gray_images, refine_batch, resolve_refine
-from .records import Job
+from .records import DEPRECATED_BACKENDS, Job
 
 _DIS = {"dis_ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "dis_fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
         "dis_medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}
@@ -34,22 +34,19 @@ def bench_frames(height: int, width: int, *, batch: int = 1, seed: int = 0) -> t
     return img0.expand(batch, -1, -1, -1).contiguous(), img1.expand(batch, -1, -1, -1).contiguous()
 
 
-def bench_backend(model: NeuFlow, backend: str, precision: str) -> FlowBackend:
-    """The backend that runs ``model`` for a benchmark ``backend`` (:data:`neuflow.options.BENCH_BACKENDS`)."""
-    check_choice("backend", backend, BENCH_BACKENDS)
-    if precision == "int8" and backend != "openvino":
-        raise InputError("precision int8 runs on the openvino backend only (post-training quantization)")
-    if backend == "eager":
-        return TorchBackend(model, precision=precision, cast="autocast")  # type: ignore[arg-type]
-    if backend == "openvino":
-        from ..backends.openvino import OpenVinoFlowModel
-
-        if next(model.parameters()).device.type != "cpu":
-            raise InputError("the openvino backend runs on the CPU")
-        return OpenVinoFlowModel(model, precision=precision)
-    device = next(model.parameters()).device  # "prepared": always a converted, channels-last copy
-    return TorchBackend(prepare_for_inference(model, precision=precision, device=device),  # type: ignore[arg-type]
-                        precision=precision)  # type: ignore[arg-type]
+def bench_backend(model: NeuFlow, backend: str, precision: str, cast: str = "autocast",
+                  device: str | torch.device | None = None) -> FlowBackend:
+    """The backend that runs ``model`` (not changed) on ``device`` (None: where it is) for a benchmark
+    ``backend`` (:data:`neuflow.options.BENCH_BACKENDS`), through :func:`~neuflow.backends.open_backend`;
+    ``cast`` (:data:`neuflow.options.CASTS`) is the torch backend's. 0.1's ``"eager"`` and ``"prepared"``
+    are taken for one release, as the torch backend with cast ``"autocast"`` / ``"weights"``, with a warning."""
+    if backend in DEPRECATED_BACKENDS:
+        warnings.warn(f"bench backend {backend!r} is deprecated: use backend 'torch' with cast "
+                      f"{DEPRECATED_BACKENDS[backend]!r}", DeprecationWarning, stacklevel=2)
+        backend, cast = "torch", DEPRECATED_BACKENDS[backend]
+    check_choice("backend", backend, BENCH_BACKENDS)  # the subset bench times; open_backend checks the rest
+    return open_backend(model, backend=backend, device=device, precision=precision,  # type: ignore[arg-type]
+                        cast=cast if backend == "torch" else None)  # type: ignore[arg-type]
 
 
 def neuflow_step(backend: FlowBackend, img0: Tensor, img1: Tensor, mode: str, output: str,
@@ -164,8 +161,8 @@ def matmul_gflops(precision: str, device: torch.device, *, n: int = 2048, repeat
     return 2 * n ** 3 / statistics.median(times) / 1e9
 
 
-#: The backends built so far, by (method, backend, precision): built once per run and process.
-Cache = dict[tuple[str, str, str], FlowBackend]
+#: The backends built so far, by (method, backend, cast, precision): built once per run and process.
+Cache = dict[tuple[str, str, str, str], FlowBackend]
 
 
 def make_step(models: Mapping[str, NeuFlow], job: Job, device: torch.device, cache: Cache
@@ -174,9 +171,9 @@ def make_step(models: Mapping[str, NeuFlow], job: Job, device: torch.device, cac
     img0, img1 = (x.to(device) for x in bench_frames(job.height, job.width, batch=job.batch))
     if job.method not in models:
         return peer_step(job.method, img0[:1], img1[:1]), None
-    key = (job.method, job.backend, job.precision)
+    key = (job.method, job.backend, job.cast, job.precision)
     if key not in cache:
-        cache[key] = bench_backend(models[job.method], job.backend, job.precision)
+        cache[key] = bench_backend(models[job.method], job.backend, job.precision, job.cast, device)
     backend = cache[key]
     refine = resolve_refine(job.refine)  # "none" or "variational": the defaults
     return neuflow_step(backend, img0, img1, job.mode, job.output, refine), backend

@@ -8,6 +8,7 @@ import sys
 from .. import bench
 from .._fileio import atomic_path
 from ..models import VARIANT_ALIASES, VARIANTS
+from ..options import CASTS
 from .args import add_refine_arg, add_threads_arg, add_weights_arg, size_arg
 
 
@@ -25,9 +26,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="full-resolution flow, or the 1/8 flow (skips the upsampler)")
     p.add_argument("--precision", nargs="+", default=["fp32"], choices=bench.PRECISIONS, dest="precisions",
                    help="int8: OpenVINO post-training quantization (with --backend openvino; other backends skip it)")
-    p.add_argument("--backend", nargs="+", default=["eager"], choices=bench.BACKENDS, dest="backends",
-                   help="eager: fp32 model under autocast; prepared: neuflow.precision.prepare_for_inference; "
-                        "openvino: compiled by OpenVINO (CPU)")
+    p.add_argument("--backend", nargs="+", default=["torch"], choices=(*bench.BACKENDS, *bench.DEPRECATED_BACKENDS),
+                   dest="backends", help="torch: PyTorch, with each --cast; openvino: compiled by OpenVINO (CPU). "
+                                         "eager and prepared (deprecated): --backend torch --cast autocast / weights")
+    p.add_argument("--cast", nargs="+", default=None, choices=CASTS, dest="casts",
+                   help="how the torch backend applies the precision: autocast (default: the fp32 model under "
+                        "torch.autocast) and/or weights (weights in the precision, channels-last: the library's path)")
     add_refine_arg(p, several=True)
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     add_threads_arg(p)
@@ -58,7 +62,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _model(weights: str | None, arch: str):
     """(model, random_weights): the given weights, else the bundled default, else random init."""
-    from ..checkpoint import default_weights_path, load_model
+    from ..builders import load_model
+    from ..pretrained import default_weights_path
     from ..models import build_variant
 
     arch = VARIANT_ALIASES.get(arch, arch)
@@ -69,12 +74,26 @@ def _model(weights: str | None, arch: str):
     return build_variant(arch).eval(), True
 
 
+def _backends_and_casts(backends: list[str], casts: list[str] | None) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """``--backend`` and ``--cast`` as config fields; 0.1's ``--backend eager|prepared`` become
+    ``--backend torch --cast autocast|weights``, with a warning (accepted for one release)."""
+    old = [b for b in backends if b in bench.DEPRECATED_BACKENDS]
+    for name in old:
+        print(f"neuflow bench: warning: --backend {name} is deprecated; use --backend torch --cast "
+              f"{bench.DEPRECATED_BACKENDS[name]}", file=sys.stderr)
+    new = [("torch" if b in bench.DEPRECATED_BACKENDS else b) for b in backends]
+    if old:
+        casts = [*(casts or []), *(bench.DEPRECATED_BACKENDS[b] for b in old)]
+    return tuple(dict.fromkeys(new)), tuple(dict.fromkeys(casts or ["autocast"]))
+
+
 def run(args: argparse.Namespace) -> int:
     from ..evaluate import build_dataset
 
+    backends, casts = _backends_and_casts(args.backends, args.casts)
     config = bench.BenchConfig(
         sizes=tuple(args.sizes) if args.sizes else bench.PAPER_SIZES, modes=tuple(args.modes),
-        outputs=tuple(args.outputs), precisions=tuple(args.precisions), backends=tuple(args.backends),
+        outputs=tuple(args.outputs), precisions=tuple(args.precisions), backends=backends, casts=casts,
         device=args.device, threads=args.threads, batch=args.batch, warmup=args.warmup, repeats=args.repeats,
         peers=tuple(args.peers), memory=not args.no_memory, flops=not args.no_flops,
         budget_gb=None if args.no_memory else args.budget_gb, yardstick=not args.no_yardstick,

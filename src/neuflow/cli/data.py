@@ -14,13 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data.registry import DATASETS, ROOT_NAMES, build
+from ..data.registry import ROOT_NAMES, build
 from ..errors import InputError
 from ..viz import PreviewRow, preview_grid
 from .args import add_threads_arg
-
-_PASS_DATASETS = tuple(n for n in ROOT_NAMES if DATASETS[n].passes)
-_SPLIT_DATASETS = tuple(n for n in ROOT_NAMES if DATASETS[n].splits)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -109,11 +106,7 @@ def _open(args: argparse.Namespace) -> object:
     if args.stage:
         crop = None if args.crop is None else (args.crop[0], args.crop[1])
         return build_stage_dataset(args.stage, args.root, crop_size=crop, seed=args.seed)
-    if args.split is not None and args.dataset not in _SPLIT_DATASETS:
-        raise InputError(f"--split applies to {', '.join(_SPLIT_DATASETS)}, not {args.dataset}")
-    if args.pass_name is not None and args.dataset not in _PASS_DATASETS:
-        raise InputError(f"--pass applies to {', '.join(_PASS_DATASETS)}, not {args.dataset}")
-    return build(args.dataset, args.root, args.split, args.pass_name)
+    return build(args.dataset, args.root, args.split, args.pass_name)  # the registry checks --split and --pass
 
 
 def _preview(args: argparse.Namespace) -> int:

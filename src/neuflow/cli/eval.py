@@ -79,21 +79,18 @@ def _write_csv(path: str, result: EvalResult) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..checkpoint import load_model
-    from ..precision import resolve_device
+    from ..backends import open_backend
 
     protocol = PROTOCOLS[args.dataset]
-    model = load_model(args.weights, device=resolve_device(args.device))
+    # PyTorch runs the fp32 weights under autocast (the evaluation protocol); OpenVINO compiles in the precision
+    backend = open_backend(weights=args.weights, backend=args.backend, device=args.device, precision=args.precision,
+                           cast="autocast")
     dataset = build_dataset(args.dataset, args.root, split=args.split, pass_name=args.pass_name,
                             kitti_flow=args.kitti_flow, scale=args.scale, count=args.count, size=args.size,
                             seed=args.seed)
     _check_outputs(args, dataset)
     max_flow = args.max_flow if args.max_flow is not None else protocol.max_flow
-    if args.backend == "openvino":  # compiled in the precision; evaluate runs it as built
-        from ..backends import open_backend
-
-        model = open_backend(model, backend="openvino", device=args.device, precision=args.precision)
-    result = evaluate(model, dataset, padding=args.padding or protocol.padding, max_flow=max_flow,
+    result = evaluate(backend, dataset, padding=args.padding or protocol.padding, max_flow=max_flow,
                       resolution=args.resolution, precision=args.precision, per_image=args.per_image,
                       progress=not args.no_progress, refine=args.refine)
     result.settings.update(dataset=args.dataset, weights=args.weights or "default", split=args.split

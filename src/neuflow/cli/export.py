@@ -38,7 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ..checkpoint import load_model
+    from ..builders import load_model
     from ..export import export_onnx
 
     model = load_model(args.weights)

@@ -41,7 +41,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.export is not None:
         if not args.output:
             raise InputError("--export needs -o/--output, the weights file to write")
-        from ..train.export import export_weights
+        from ..train.weights import export_weights
 
         meta = export_weights(args.export, args.output, card=args.card)
         print(f"wrote {args.output} (step {meta['steps']})" + (f" and {args.card}" if args.card else ""))

@@ -48,6 +48,7 @@ def _list(args: argparse.Namespace) -> int:
         status = ("bundled" if info.bundled else "cached") if is_available(info.name) else "not downloaded"
         print(f"{info.name}: {info.description}")
         print(f"  file      {info.file_name} ({status}: {where})")
+        print(f"  model     {info.builder} ({info.num_params:,} parameters)")
         if info.url:
             print(f"  source    {info.url}")
         print(f"  trained   {info.training_data}")
@@ -105,7 +106,7 @@ def _fetch(args: argparse.Namespace) -> int:
 
 
 def _path(args: argparse.Namespace) -> int:
-    from ..pretrained import resolve_weights, weights_info
+    from ..pretrained import weights_file
 
-    print(resolve_weights(weights_info(args.name).name))
+    print(weights_file(args.name))
     return 0

@@ -34,6 +34,7 @@ from torch.utils.data import Dataset
 
 from ..errors import FileFormatError, InputError, MissingFileError
 from ..io import FLOW_EXTENSIONS, IMAGE_EXTENSIONS, read_flow, read_image
+from ..options import check_choice
 
 __all__ = [
     "FlowDataset", "FlowDatasetMix", "FlyingChairs", "FlyingThings3D", "FolderFlowDataset", "HD1K",
@@ -50,16 +51,9 @@ MAX_DENSE_FLOW = 1000.0
 MIN_CONSISTENT_SHARE = 0.3
 
 
-def verify_str_arg(name: str, value: str, allowed: Sequence[str]) -> str:
-    """Return ``value`` if it is one of ``allowed`` (a split, pass or stage name), else raise :class:`InputError`."""
-    if value not in allowed:
-        raise InputError(f"{name} must be one of {tuple(allowed)}, got {value!r}")
-    return value
-
-
 def _passes(pass_name: str) -> tuple[str, ...]:
     """The render passes of ``pass_name``: ``"both"`` is clean then final."""
-    return ("clean", "final") if pass_name == "both" else (verify_str_arg("pass_name", pass_name, ("clean", "final")),)
+    return ("clean", "final") if pass_name == "both" else (check_choice("pass_name", pass_name, ("clean", "final")),)
 
 
 def _own_folder(root: str | Path, names: Sequence[str], layout: Sequence[str]) -> Path:
@@ -234,7 +228,7 @@ class FlyingChairs(FlowDataset):
                  augmentor: Augmentor | None = None) -> None:
         super().__init__(augmentor=augmentor)
         self.root = _own_folder(root, ("FlyingChairs_release", "FlyingChairs"), ("data",))
-        self.split = verify_str_arg("split", split, ("train", "val"))
+        self.split = check_choice("split", split, ("train", "val"))
         data = _need_dir(self.root / "data", "FlyingChairs *_img1.ppm, *_img2.ppm, *_flow.flo files")
         split_path = Path(split_file) if split_file is not None else self.root / "FlyingChairs_train_val.txt"
         if not split_path.is_file():
@@ -289,10 +283,10 @@ class FlyingThings3D(FlowDataset):
                  augmentor: Augmentor | None = None) -> None:
         super().__init__(augmentor=augmentor)
         self.root = _own_folder(root, ("FlyingThings3D",), ("frames_cleanpass", "frames_finalpass", "optical_flow"))
-        self.split, self.pass_name = verify_str_arg("split", split, ("train", "test")), pass_name
+        self.split, self.pass_name = check_choice("split", split, ("train", "test")), pass_name
         passes = _passes(pass_name)
         for d in directions:
-            verify_str_arg("direction", d, ("into_future", "into_past"))
+            check_choice("direction", d, ("into_future", "into_past"))
         self.directions, self.occlusion_filter = tuple(directions), occlusion_filter
         for name in passes:
             self._add_pass(name, split.upper())
@@ -351,7 +345,7 @@ class Sintel(FlowDataset):
                  augmentor: Augmentor | None = None) -> None:
         super().__init__(augmentor=augmentor)
         self.root = _own_folder(root, ("Sintel",), ("training", "test"))
-        self.split, self.pass_name = verify_str_arg("split", split, ("train", "test")), pass_name
+        self.split, self.pass_name = check_choice("split", split, ("train", "test")), pass_name
         base = self.root / ("training" if split == "train" else "test")
         for name in _passes(pass_name):
             frames = _need_dir(base / name, f"Sintel {name} pass scenes")
@@ -396,8 +390,8 @@ class KittiFlow(FlowDataset):
                  augmentor: Augmentor | None = None) -> None:
         super().__init__(augmentor=augmentor)
         self.root = _own_folder(root, ("KITTI", "KittiFlow"), ("training", "testing"))
-        self.split = verify_str_arg("split", split, ("train", "test"))
-        self.flow_type = verify_str_arg("flow_type", flow_type, ("flow_occ", "flow_noc"))
+        self.split = check_choice("split", split, ("train", "test"))
+        self.flow_type = check_choice("flow_type", flow_type, ("flow_occ", "flow_noc"))
         base = self.root / ("training" if split == "train" else "testing")
         images = _need_dir(base / "image_2", "KITTI *_10.png / *_11.png frames")
         firsts = sorted(images.glob("*_10.png"))

@@ -1,8 +1,9 @@
-"""Datasets by name: one table of names, folder layouts, splits, passes and evaluation protocols.
+"""Datasets by name: one table of names, folder layouts, splits, passes, evaluation protocols and factories.
 
 Every tool that takes a dataset name builds it here, with :func:`build`: ``neuflow eval``
-(through :func:`neuflow.evaluate.build_dataset`), ``neuflow data preview``, the training
+(through :func:`build_dataset`, the protocol's split), ``neuflow data preview``, the training
 stages (:mod:`neuflow.data.stages`), custom training mixtures and validation during training.
+Each entry carries its own factory (:attr:`DatasetInfo.factory`), so a new dataset is one entry.
 
 Every ``root`` goes through :func:`resolve_root`, which accepts
 
@@ -21,15 +22,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Callable
 
 from ..errors import InputError, MissingFileError
+from ..options import check_choice
 
 if TYPE_CHECKING:
     from torch.utils.data import Dataset
 
-__all__ = ["DATASETS", "NAMES", "PROTOCOLS", "ROOT_NAMES", "VALIDATION", "DatasetInfo", "Protocol", "build",
-           "dataset_info", "resolve_root"]
+__all__ = ["DATASETS", "NAMES", "PROTOCOLS", "ROOT_NAMES", "VALIDATION", "BuildOptions", "DatasetInfo", "Protocol",
+           "WithOcclusion", "build", "build_dataset", "dataset_info", "resolve_root"]
 
 
 @dataclass(frozen=True)
@@ -48,6 +50,26 @@ class Protocol:
 
 
 @dataclass(frozen=True)
+class BuildOptions:
+    """The per-dataset options of :func:`build` (each factory reads those of its dataset)."""
+
+    augmentor: Any = None
+    kitti_flow: str = "flow_occ"
+    directions: tuple[str, ...] = ("into_future", "into_past")
+    occlusion_filter: bool = False
+    scale: float = 1.0
+    count: int = 64
+    size: tuple[int, int] = (384, 512)
+    seed: int = 0
+    synthetic_config: Any = None
+
+
+#: ``factory(folder, split, pass_name, options) -> Dataset``: ``folder`` is the dataset's own folder
+#: (None for datasets without a root), ``split`` and ``pass_name`` are checked already.
+Factory = Callable[[Path | None, str | None, str | None, BuildOptions], "Dataset"]
+
+
+@dataclass(frozen=True)
 class DatasetInfo:
     """One dataset of the registry.
 
@@ -60,6 +82,7 @@ class DatasetInfo:
         splits: the splits it accepts, the default first (empty: no split).
         passes: the render passes it accepts, the default first (empty: no pass).
         protocol: its evaluation protocol.
+        factory: builds it (:data:`Factory`; the dataset classes are imported only then).
         needs_root: built from files under a root (False: bundled or generated data).
         sparse: its ground truth is sparse (KITTI-format PNGs with a valid channel); training
             augments it with :class:`~neuflow.data.transforms.SparseFlowAugmentor`.
@@ -73,9 +96,54 @@ class DatasetInfo:
     splits: tuple[str, ...]
     passes: tuple[str, ...]
     protocol: Protocol
+    factory: Factory
     needs_root: bool = True
     sparse: bool = False
     occlusion: bool = False
+
+
+def _chairs(folder: Path | None, split: str | None, pass_name: str | None, o: BuildOptions) -> Dataset:
+    from .datasets import FlyingChairs
+    return FlyingChairs(folder, split, augmentor=o.augmentor)
+
+
+def _things(folder: Path | None, split: str | None, pass_name: str | None, o: BuildOptions) -> Dataset:
+    from .datasets import FlyingThings3D
+    return FlyingThings3D(folder, split, pass_name, directions=o.directions, occlusion_filter=o.occlusion_filter,
+                          augmentor=o.augmentor)
+
+
+def _sintel(folder: Path | None, split: str | None, pass_name: str | None, o: BuildOptions) -> Dataset:
+    from .datasets import Sintel
+    return Sintel(folder, split, pass_name, augmentor=o.augmentor)
+
+
+def _kitti(folder: Path | None, split: str | None, pass_name: str | None, o: BuildOptions) -> Dataset:
+    from .datasets import KittiFlow
+    return KittiFlow(folder, split, flow_type=o.kitti_flow, augmentor=o.augmentor)
+
+
+def _hd1k(folder: Path | None, split: str | None, pass_name: str | None, o: BuildOptions) -> Dataset:
+    from .datasets import HD1K
+    return HD1K(folder, augmentor=o.augmentor)
+
+
+def _folder(folder: Path | None, split: str | None, pass_name: str | None, o: BuildOptions) -> Dataset:
+    from .datasets import FolderFlowDataset
+    return FolderFlowDataset(folder, augmentor=o.augmentor)
+
+
+def _motorcycle(folder: Path | None, split: str | None, pass_name: str | None, o: BuildOptions) -> Dataset:
+    if o.augmentor is not None:
+        raise InputError("the motorcycle pair is an evaluation sample; it takes no augmentor")
+    from .motorcycle import Motorcycle
+    return Motorcycle(scale=o.scale)
+
+
+def _synthetic(folder: Path | None, split: str | None, pass_name: str | None, o: BuildOptions) -> Dataset:
+    from .synthetic import SyntheticConfig, SyntheticFlowDataset
+    return SyntheticFlowDataset(o.count, size=o.size, seed=o.seed, split=split,
+                                config=o.synthetic_config or SyntheticConfig(), augmentor=o.augmentor)
 
 
 _PASSES = ("clean", "final", "both")
@@ -84,23 +152,24 @@ _PASSES = ("clean", "final", "both")
 DATASETS: dict[str, DatasetInfo] = {info.name: info for info in (
     DatasetInfo("chairs", "FlyingChairs", folders=("FlyingChairs_release", "FlyingChairs"),
                 markers=("FlyingChairs_train_val.txt", "data/00001_img1.ppm"), splits=("train", "val"), passes=(),
-                protocol=Protocol("val", "sintel", None)),
+                protocol=Protocol("val", "sintel", None), factory=_chairs),
     DatasetInfo("things", "FlyingThings3D", folders=("FlyingThings3D",),
                 markers=("frames_cleanpass", "frames_finalpass", "optical_flow"), splits=("train", "test"),
-                passes=_PASSES, protocol=Protocol("test", "sintel", 400.0)),
+                passes=_PASSES, protocol=Protocol("test", "sintel", 400.0), factory=_things),
     DatasetInfo("sintel", "Sintel", folders=("Sintel",),
                 markers=("training/clean", "training/final", "test/clean", "test/final"), splits=("train", "test"),
-                passes=_PASSES, protocol=Protocol("train", "sintel", None)),
+                passes=_PASSES, protocol=Protocol("train", "sintel", None), factory=_sintel),
     DatasetInfo("kitti", "KITTI 2015", folders=("KITTI", "KittiFlow"), markers=("training/image_2", "testing/image_2"),
-                splits=("train", "test"), passes=(), protocol=Protocol("train", "kitti", None), sparse=True),
+                splits=("train", "test"), passes=(), protocol=Protocol("train", "kitti", None), factory=_kitti,
+                sparse=True),
     DatasetInfo("hd1k", "HD1K", folders=("HD1K", "hd1k"), markers=("hd1k_input", "hd1k_flow_gt"), splits=(),
-                passes=(), protocol=Protocol(None, "kitti", None), sparse=True),
+                passes=(), protocol=Protocol(None, "kitti", None), factory=_hd1k, sparse=True),
     DatasetInfo("folder", "your folder", folders=(), markers=(), splits=(), passes=(),
-                protocol=Protocol(None, "sintel", None)),
+                protocol=Protocol(None, "sintel", None), factory=_folder),
     DatasetInfo("motorcycle", "Motorcycle", folders=(), markers=(), splits=(), passes=(),
-                protocol=Protocol(None, "sintel", None), needs_root=False),
+                protocol=Protocol(None, "sintel", None), factory=_motorcycle, needs_root=False),
     DatasetInfo("synthetic", "the synthetic generator", folders=(), markers=(), splits=("train", "val"), passes=(),
-                protocol=Protocol("val", "sintel", None), needs_root=False, occlusion=True),
+                protocol=Protocol("val", "sintel", None), factory=_synthetic, needs_root=False, occlusion=True),
 )}
 
 NAMES = tuple(DATASETS)
@@ -119,9 +188,7 @@ VALIDATION: dict[str, dict[str, Any]] = {
 
 def dataset_info(name: str) -> DatasetInfo:
     """The registry entry of ``name``; an unknown name raises :class:`~neuflow.errors.InputError`."""
-    if name not in DATASETS:
-        raise InputError(f"unknown dataset {name!r}; expected one of {', '.join(NAMES)}")
-    return DATASETS[name]
+    return DATASETS[check_choice("dataset", name, tuple(DATASETS))]
 
 
 def _is_dataset_folder(info: DatasetInfo, folder: Path) -> bool:
@@ -145,15 +212,15 @@ def resolve_root(name: str, root: str | Path, *, datasets_root: bool = False) ->
     return root / info.folders[0] if datasets_root and info.folders else root
 
 
-def _check_choice(info: DatasetInfo, label: str, value: str | None, allowed: tuple[str, ...], field: str) -> str | None:
+def _option(info: DatasetInfo, label: str, value: str | None, allowed: tuple[str, ...], field: str) -> str | None:
+    """``value`` checked against ``allowed`` (its default, the first, for None); an option the dataset
+    does not have names the datasets that have it."""
     if value is None:
         return allowed[0] if allowed else None
     if not allowed:
         users = [n for n, other in DATASETS.items() if getattr(other, field)]
         raise InputError(f"{label} applies to {', '.join(users)}, not {info.name} (got {value!r})")
-    if value not in allowed:
-        raise InputError(f"{info.name}: {label} must be one of {allowed}, got {value!r}")
-    return value
+    return check_choice(label, value, allowed, subject=f"{info.name}: ")
 
 
 def build(name: str, root: str | Path | None = None, split: str | None = None, pass_name: str | None = None,
@@ -182,39 +249,67 @@ def build(name: str, root: str | Path | None = None, split: str | None = None, p
         MissingFileError: the root does not hold the dataset (names the folder it expected).
     """
     info = dataset_info(name)
-    split = _check_choice(info, "split", split, info.splits, "splits")
-    pass_name = _check_choice(info, "pass_name", pass_name, info.passes, "passes")
-    if name == "motorcycle":
-        if augmentor is not None:
-            raise InputError("the motorcycle pair is an evaluation sample; it takes no augmentor")
-        from .motorcycle import Motorcycle
-
-        return Motorcycle(scale=scale)
-    if name == "synthetic":
-        from .synthetic import SyntheticConfig, SyntheticFlowDataset
-
-        return SyntheticFlowDataset(count, size=size, seed=seed, split=split,
-                                    config=synthetic_config or SyntheticConfig(), augmentor=augmentor)
+    split = _option(info, "split", split, info.splits, "splits")
+    pass_name = _option(info, "pass_name", pass_name, info.passes, "passes")
+    options = BuildOptions(augmentor=augmentor, kitti_flow=kitti_flow, directions=directions,
+                           occlusion_filter=occlusion_filter, scale=scale, count=count, size=size, seed=seed,
+                           synthetic_config=synthetic_config)
+    if not info.needs_root:
+        return info.factory(None, split, pass_name, options)
     if root is None:
         raise InputError(f"dataset {name!r} needs --root, the folder holding it")
-    from . import datasets as d
-
     folder = resolve_root(name, root, datasets_root=datasets_root)
     try:
-        if name == "chairs":
-            return d.FlyingChairs(folder, split, augmentor=augmentor)
-        if name == "things":
-            return d.FlyingThings3D(folder, split, pass_name, directions=directions,
-                                    occlusion_filter=occlusion_filter, augmentor=augmentor)
-        if name == "sintel":
-            return d.Sintel(folder, split, pass_name, augmentor=augmentor)
-        if name == "kitti":
-            return d.KittiFlow(folder, split, flow_type=kitti_flow, augmentor=augmentor)
-        if name == "hd1k":
-            return d.HD1K(folder, augmentor=augmentor)
-        return d.FolderFlowDataset(folder, augmentor=augmentor)
+        return info.factory(folder, split, pass_name, options)
     except MissingFileError as exc:
         if not info.folders:
             raise
         raise MissingFileError(f"{exc}; the root may be the {info.title} folder itself or a folder holding it "
                                f"as {' or '.join(f'{f}/' for f in info.folders)}") from exc
+
+
+class WithOcclusion:
+    """Adds the occlusion mask as a fifth sample element, for datasets whose ``sample(i)`` returns a
+    dict with ``"occlusion"`` (e.g. :class:`~neuflow.data.synthetic.SyntheticFlowDataset`).
+
+    Items: ``(img0 [3, H, W], img1 [3, H, W], flow [2, H, W], valid [H, W], occlusion [H, W])``, float32.
+    """
+
+    def __init__(self, dataset: Any) -> None:
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def describe(self, index: int) -> Any:
+        return self.dataset.describe(index)
+
+    def __getitem__(self, index: int) -> tuple[Any, ...]:
+        import torch
+
+        s = self.dataset.sample(index)
+        img0, img1, flow = (torch.from_numpy(s[k]).permute(2, 0, 1).float().contiguous()
+                            for k in ("img0", "img1", "flow"))
+        return img0, img1, flow, torch.from_numpy(s["valid"]).float(), torch.from_numpy(s["occlusion"]).float()
+
+
+def build_dataset(name: str, root: str | Path | None = None, *, split: str | None = None,
+                  pass_name: str | None = None, kitti_flow: str = "flow_occ", scale: float = 1.0, count: int = 64,
+                  size: tuple[int, int] = (384, 512), seed: int = 0) -> Dataset:
+    """The evaluation dataset called ``name``: :func:`build` with its protocol's split (``neuflow eval``).
+
+    Args:
+        name: chairs, things, sintel, kitti, hd1k, folder (need ``root``), motorcycle or synthetic.
+        root: the dataset's folder, or a folder holding it (``root/Sintel``, torchvision's
+            ``root/KittiFlow``...; see :func:`resolve_root`).
+        split: override the protocol's split.
+        pass_name: "clean" (default), "final" or "both" (Things, Sintel).
+        kitti_flow: "flow_occ" (all pixels) or "flow_noc" (non-occluded) for KITTI.
+        scale: Motorcycle resize factor.
+        count, size, seed: the synthetic split's number of pairs, (H, W) and seed; its samples
+            carry occlusion masks (:class:`WithOcclusion`), so the noc/occ splits are reported.
+    """
+    info = dataset_info(name)
+    dataset = build(name, root, split or info.protocol.split, pass_name, kitti_flow=kitti_flow,
+                    scale=scale, count=count, size=size, seed=seed)
+    return WithOcclusion(dataset) if info.occlusion else dataset

@@ -7,7 +7,8 @@ from typing import Any, Union
 
 import numpy as np
 
-from .datasets import FlowDataset, FlowDatasetMix, verify_str_arg
+from ..options import check_choice
+from .datasets import FlowDataset, FlowDatasetMix
 from .registry import DATASETS, build
 from .transforms import FlowAugmentor, FlowAugmentParams, SparseFlowAugmentor, SparseFlowAugmentParams
 
@@ -42,7 +43,7 @@ def build_stage_dataset(stage: str, root: str | Path, *, crop_size: tuple[int, i
             so the filter is off unless asked for.
         seed: seed of the augmentors (each dataset's augmentor gets its own stream).
     """
-    crop = crop_size or STAGES[verify_str_arg("stage", stage, tuple(STAGES))]
+    crop = crop_size or STAGES[check_choice("stage", stage, tuple(STAGES))]
     root = Path(root)
     seeds = iter(np.random.SeedSequence(seed).generate_state(8))
 

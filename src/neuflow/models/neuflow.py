@@ -4,7 +4,6 @@ convex upsampling to full resolution."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
 
 import torch
 import torch.nn as nn
@@ -47,7 +46,7 @@ class NeuFlow(nn.Module):
     """NeuFlow v1 optical flow network (3,847,042 parameters with the default dimensions).
 
     The state dict has exactly the keys and shapes of the official implementation,
-    so official checkpoints load with ``strict=True`` (see :func:`neuflow.load_checkpoint`).
+    so official checkpoints load with ``strict=True`` (see :func:`neuflow.load_model`).
 
     Args:
         feature_dim: backbone feature width (90 in v1); the attention width is ``feature_dim + 2``.
@@ -71,6 +70,10 @@ class NeuFlow(nn.Module):
         >>> flow.shape
         torch.Size([1, 2, 100, 130])
     """
+
+    #: The network's coarsest stride: inputs are padded to (and the 1/8 protocol crops to) multiples of it
+    #: (:class:`~neuflow.models.padding.Padding`); the 1/16 global matching needs it.
+    output_stride = 16
 
     def __init__(self, *, feature_dim: int = 90, num_attention_layers: int = 2, ffn_expansion: int = 1,
                  refine_radius: int = 3, refine_width: int = 96, refine_layers: int = 6,
@@ -105,6 +108,22 @@ class NeuFlow(nn.Module):
 
     # ------------------------------------------------------------------ parts
 
+    def padding_for(self, height: int, width: int, mode: PadMode = "sintel") -> Padding:
+        """The padding of a ``height x width`` input to multiples of :attr:`output_stride` (``mode``:
+        ``"sintel"`` or ``"kitti"``, see :func:`~neuflow.models.padding.split`)."""
+        return Padding.for_size(height, width, mode=mode, divisor=self.output_stride)
+
+    def upsample_bilinear(self, flow_s8: Tensor, pad: Padding) -> Tensor:
+        """The 1/8 flow at full resolution without the convex upsampler: bilinear x8 (the official
+        train-mode output), in full-resolution pixels, cropped by ``pad``.
+
+        Shape:
+            ``flow_s8 [B, 2, H'/8, W'/8]`` (the padded grid, 1/8 pixels) -> ``[B, 2, H, W]``.
+        """
+        factor = self.upsample_s1.factor
+        return pad.crop(factor * F.interpolate(flow_s8, scale_factor=float(factor), mode="bilinear",
+                                               align_corners=True))
+
     def _prepare(self, img: Tensor, padding: Padding) -> Tensor:
         """Pad and normalise with the ImageNet statistics, in float32."""
         weight = self.conv_s8.conv1.weight
@@ -135,7 +154,7 @@ class NeuFlow(nn.Module):
         """
         if check:
             check_image_pair(img, img)
-        pad = Padding.for_size(img.shape[-2], img.shape[-1], mode=padding)
+        pad = self.padding_for(img.shape[-2], img.shape[-1], padding)
         x = self._prepare(img, pad)
         s8, s16 = self.backbone(x)
         return FrameFeatures(s8=s8, s16=s16, context=self._context(x) if context else None, padding=pad)
@@ -164,9 +183,7 @@ class NeuFlow(nn.Module):
         pad = frame0.padding
         flows: list[Tensor] = []
         if self.training:
-            factor = self.upsample_s1.factor
-            flows.append(pad.crop(factor * F.interpolate(flow_s8, scale_factor=float(factor), mode="bilinear",
-                                                         align_corners=True)))
+            flows.append(self.upsample_bilinear(flow_s8, pad))
         if frame0.context is None:
             raise InputError("frame0 was encoded with context=False; its full-resolution flow needs context=True")
         # full resolution: convex upsampling guided by image-0 features
@@ -213,7 +230,7 @@ class NeuFlow(nn.Module):
         else:
             # In eval mode BatchNorm uses running statistics, so one backbone call on both images
             # gives the same result with larger, faster convolutions.
-            pad = Padding.for_size(img0.shape[-2], img0.shape[-1], mode=padding)
+            pad = self.padding_for(img0.shape[-2], img0.shape[-1], padding)
             x = self._prepare(torch.cat((img0, img1)), pad)
             s8, s16 = self.backbone(x)
             b = img0.shape[0]
@@ -223,31 +240,51 @@ class NeuFlow(nn.Module):
         return self.decode(frame0, frame1, output=output)
 
 
-def neuflow_v1(**overrides) -> NeuFlow:
-    """NeuFlow v1 with the official dimensions (overrides allowed, e.g. for tests)."""
-    return NeuFlow(**overrides)
-
-
-def neuflow_test(**overrides) -> NeuFlow:
-    """A tiny NeuFlow for fast tests: the same architecture with small widths."""
-    dims = dict(feature_dim=14, refine_width=16, refine_layers=1)
-    dims.update(overrides)
-    return NeuFlow(**dims)
-
-
-#: The named variants, by canonical name (training configs' ``model.variant``, ``neuflow bench --model``).
-VARIANTS: dict[str, Callable[..., NeuFlow]] = {"neuflow_v1": neuflow_v1, "neuflow_test": neuflow_test}
+#: The architectures by canonical name, as data: each variant's NeuFlow constructor arguments (the
+#: others keep their defaults, the official v1 dimensions). Training configs' ``model.variant``,
+#: ``neuflow bench --model``, :func:`neuflow.get_model` and the weights registry's ``builder``
+#: (:attr:`neuflow.pretrained.WeightsInfo.builder`) name them. The builders that also take
+#: weights (``neuflow.neuflow_v1(weights=...)``) are in :mod:`neuflow.builders`, above the loader.
+VARIANTS: dict[str, dict[str, int]] = {
+    "neuflow_v1": {},
+    "neuflow_test": {"feature_dim": 14, "refine_width": 16, "refine_layers": 1},  # tiny: the suite runs on a CPU
+}
 #: Other accepted spellings of a variant name.
 VARIANT_ALIASES: dict[str, str] = {"neuflow": "neuflow_v1"}
 
 
+def canonical_variant(name: str) -> str:
+    """The key of :data:`VARIANTS` that ``name`` (a key or an alias) stands for.
+
+    Raises:
+        InputError: an unknown name (the message lists the variants).
+
+    Example:
+        >>> canonical_variant("neuflow")
+        'neuflow_v1'
+    """
+    canonical = VARIANT_ALIASES.get(name, name) if isinstance(name, str) else name
+    return check_choice("model variant", canonical, tuple(VARIANTS))
+
+
 def build_variant(name: str, **overrides) -> NeuFlow:
-    """The variant called ``name`` (a key of :data:`VARIANTS`, or an alias such as ``"neuflow"``).
+    """A new (randomly initialised) NeuFlow of the variant called ``name`` (a key of :data:`VARIANTS`,
+    or an alias such as ``"neuflow"``); ``overrides`` replace its constructor arguments.
 
     Example:
         >>> build_variant("neuflow_test").config["feature_dim"]
         14
     """
-    canonical = VARIANT_ALIASES.get(name, name) if isinstance(name, str) else name
-    check_choice("model variant", canonical, tuple(VARIANTS))
-    return VARIANTS[canonical](**overrides)
+    return NeuFlow(**{**VARIANTS[canonical_variant(name)], **overrides})
+
+
+def neuflow_test(**overrides) -> NeuFlow:
+    """A tiny NeuFlow for fast tests: the same architecture with small widths (``build_variant("neuflow_test")``).
+
+    Example:
+        >>> model = neuflow_test().eval()
+        >>> with torch.inference_mode():
+        ...     model(torch.zeros(1, 3, 32, 48), torch.zeros(1, 3, 32, 48))[-1].shape
+        torch.Size([1, 2, 32, 48])
+    """
+    return build_variant("neuflow_test", **overrides)

@@ -3,7 +3,7 @@
 A configuration file mirrors :class:`TrainConfig`; every key is optional and unknown keys are
 errors. Command-line overrides use dotted paths, ``optim.lr=2e-4`` or ``data.crop=[256,320]``;
 their values are parsed as YAML and then converted to the field's type (by the converter of
-:mod:`neuflow.configs`, which the data configs use too).
+:mod:`neuflow._yaml_dataclass`, which the data configs use too).
 
 Example:
     >>> cfg = load_config(None, ["optim.lr=2e-4", "max_steps=10"])
@@ -22,7 +22,7 @@ from typing import Any, Literal, Mapping, Sequence
 import yaml
 
 from .._bounded import check_tree_size
-from ..configs import from_mapping, parse_override, set_dotted, to_plain, yaml_problem
+from .._yaml_dataclass import from_mapping, parse_override, set_dotted, to_plain, yaml_problem
 from ..errors import FileFormatError, InputError, MissingFileError
 Precision = Literal["auto", "fp32", "bf16", "fp16"]
 BatchNormMode = Literal["batch", "frozen", "sync"]
@@ -240,8 +240,9 @@ class TrainConfig:
         device: ``"auto"`` (CUDA if available), ``"cpu"`` or ``"cuda"``.
         threads: CPU threads for intra-op parallelism (None: torch's default).
         seed: seed of the model initialisation.
-        init: weights to start from (any file :func:`neuflow.checkpoint.read_checkpoint` reads,
-            official ``.pth`` included), e.g. for fine-tuning; None: random initialisation.
+        init: weights to start from (a weights name, :mod:`neuflow.pretrained`, or any file
+            :func:`neuflow.checkpoint.read_checkpoint` reads, official ``.pth`` included), e.g. for
+            fine-tuning; None: random initialisation.
     """
 
     out_dir: str = "runs/default"

@@ -27,7 +27,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import ConcatDataset, DataLoader, Dataset, Sampler, default_collate
 
-from ..configs import from_mapping
+from .._yaml_dataclass import from_mapping
 from ..errors import InputError, NeuFlowError
 from .config import DataConfig, MixturePart, ValConfig
 

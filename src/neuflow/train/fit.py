@@ -21,6 +21,7 @@ from torch.nn.parallel import DistributedDataParallel
 from ..checkpoint import load_state_dict_checked, read_checkpoint
 from ..errors import InputError, TrainingError
 from ..models import NeuFlow, build_variant
+from ..pretrained import resolve_weights
 from ..precision import autocast, cpu_has_native_bf16, cpu_name
 from . import distributed as dist_utils
 from .config import TrainConfig, config_to_dict, save_config
@@ -62,7 +63,8 @@ def build_model(cfg: TrainConfig) -> NeuFlow:
     torch.manual_seed(cfg.seed)
     model = build_variant(cfg.model.variant)
     if cfg.init is not None:
-        load_state_dict_checked(model, read_checkpoint(cfg.init)["model"], source=str(cfg.init))
+        path = resolve_weights(cfg.init)  # a weights name -> its file
+        load_state_dict_checked(model, read_checkpoint(path)["model"], source=str(path))
     return model
 
 

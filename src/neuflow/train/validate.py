@@ -30,6 +30,7 @@ def validate(model: NeuFlow, sets: dict[str, tuple[Any, dict[str, Any]]], *, ima
     metrics: dict[str, float] = {}
     pictures: dict[str, dict[str, np.ndarray]] = {}
     device = next(model.parameters()).device
+    model.eval()  # evaluate() never switches a caller's model: validation does, as documented above
     with seeded_rngs(0):
         for name, (dataset, kwargs) in sets.items():
             result = evaluate(model, dataset, progress=False, **kwargs)

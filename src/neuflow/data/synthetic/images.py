@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from ...errors import FileFormatError, MissingDependencyError, MissingFileError
+from ...options import check_choice
 
 #: Image suffixes read from a user texture folder.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".bmp", ".webp", ".tif", ".tiff")
@@ -53,8 +54,7 @@ def library_split(files: tuple[str, ...], split: str) -> tuple[str, ...]:
     or on which other files it holds. Training textures come from ``"train"`` only; the held-out
     photographs make the easy rigid validation split (:mod:`neuflow.data.rigid`).
     """
-    if split not in ("train", "val"):
-        raise ValueError(f"split must be 'train' or 'val', got {split!r}")
+    check_choice("split", split, ("train", "val"))
     held = tuple(f for f in files
                  if int.from_bytes(hashlib.sha1(Path(f).name.encode()).digest()[:4], "big") % HELD_OUT_EVERY == 0)
     return held if split == "val" else tuple(f for f in files if f not in held)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ...options import check_choice
 from .config import SHAPES, CameraConfig, MotionConfig, PhotometricConfig, StereoConfig
 from .textures import NOISE_BANK_STD, gaussian_noise_u8, pyramid_noise
 
@@ -27,8 +28,7 @@ def shape_mask(rng: np.random.Generator, kind: str, radius: float) -> np.ndarray
     are 3..14 thin lines (1-3 px) from a hub, often inside a rim, like a wheel or a fence; a shape
     sometimes has a hole.
     """
-    if kind not in SHAPES:
-        raise ValueError(f"unknown shape {kind!r}")
+    check_choice("shape", kind, SHAPES)
     side = 2 * int(np.ceil(radius)) + 5
     c = (side - 1) / 2
     mask = np.zeros((side, side), np.uint8)

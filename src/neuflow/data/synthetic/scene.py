@@ -33,6 +33,7 @@ from torch import Tensor
 from torch.utils.data import Dataset
 
 from ...errors import InputError
+from ...options import check_choice
 from .config import (DEFAULT_BACKGROUND_MOTION, DEFAULT_DISPLACEMENT_BINS, SHAPES, CameraConfig, MotionConfig,
                      PhotometricConfig, StereoConfig, SyntheticConfig)
 from .layers import (camera_motions, photometric, sample_magnitudes, sample_motion, shape_mask, stereo_motions,
@@ -242,8 +243,7 @@ class SyntheticFlowDataset(Dataset):
         for name, value in (("length", length), ("seed", seed), ("epoch", epoch)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
                 raise InputError(f"SyntheticFlowDataset {name} must be an integer >= 0, got {value!r}")
-        if split not in SPLITS:
-            raise InputError(f"SyntheticFlowDataset split must be one of {SPLITS}, got {split!r}")
+        check_choice("split", split, SPLITS, subject="SyntheticFlowDataset ")
         if not isinstance(config, SyntheticConfig):
             raise InputError(f"SyntheticFlowDataset config must be a SyntheticConfig, got {type(config).__name__}")
         self.length, self.size, self.seed = int(length), _check_size(size), int(seed)

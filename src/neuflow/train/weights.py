@@ -74,7 +74,7 @@ def export_weights(checkpoint: str | os.PathLike, output: str | os.PathLike, *,
 
     Args:
         checkpoint: a training checkpoint (``step_*.pt`` or ``best.pt``).
-        output: the weights file (loadable by :func:`neuflow.checkpoint.load_model`).
+        output: the weights file (loadable by :func:`neuflow.load_model`).
         card: where to write the Markdown model card (None: no card).
 
     Returns:

@@ -11,7 +11,7 @@ Example:
     >>> @dataclass(frozen=True)
     ... class Crop:
     ...     size: tuple[int, int] = (256, 320)
-    >>> from_mapping(Crop, {"size": [128, 160]})
+    >>> from_mapping(Crop, {"size": [128, 160]}, "crop")
     Crop(size=(128, 160))
 """
 

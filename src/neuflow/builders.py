@@ -1,0 +1,146 @@
+"""Model builders in the torchvision style: ``neuflow_v1(weights=...)``, :func:`get_model`,
+:func:`list_models`, and :func:`load_model` for any weight file.
+
+The architectures are data (:data:`neuflow.models.VARIANTS`), the weights are data
+(:data:`neuflow.pretrained.WEIGHTS`, :class:`~neuflow.pretrained.NeuFlowWeights`), and each
+weights entry names the variant it is for. A builder builds its variant and, when given weights,
+resolves their name once (:func:`neuflow.pretrained.resolve`), reads the file with the one loader
+(:mod:`neuflow.checkpoint`) and loads it strictly. This module sits above both, so that the
+network (:mod:`neuflow.models`) knows nothing about files.
+
+Example:
+    >>> import neuflow
+    >>> neuflow.list_models()
+    ['neuflow_v1', 'neuflow_test']
+    >>> model = neuflow.neuflow_v1(weights="synthetic").eval()  # bundled; official: "things", "sintel"
+    >>> model.weights_name, sum(p.numel() for p in model.parameters())
+    ('synthetic', 3847042)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .checkpoint import load_file, load_state_dict_checked, read_checkpoint
+from .errors import InputError
+from .models import VARIANTS, NeuFlow, build_variant, canonical_variant
+from .pretrained import NeuFlowWeights, WeightsArg, list_weights, resolve, weights_file, weights_info
+
+__all__ = ["get_model", "list_models", "load_model", "neuflow_v1"]
+
+
+def list_models() -> list[str]:
+    """The variant names :func:`get_model` builds (the keys of :data:`neuflow.models.VARIANTS`)."""
+    return list(VARIANTS)
+
+
+def _neuflow(variant: str, weights: str | NeuFlowWeights | None, *, progress: bool, download: bool,
+             overrides: dict[str, Any], path: Path | None = None) -> NeuFlow:
+    """Build ``variant`` (its dimensions, then ``overrides``) and load the registry ``weights`` into it
+    (from ``path`` when the caller resolved them already)."""
+    model = build_variant(variant, **overrides)
+    if weights is None:
+        return model
+    if not isinstance(weights, (str, NeuFlowWeights)):
+        raise InputError(f"weights must be a registry name ({', '.join(list_weights())}), a NeuFlowWeights "
+                         f"member or None, got {type(weights).__name__} (for a file: neuflow.load_model(path))")
+    info = weights_info(weights)
+    if info.builder != variant:
+        raise InputError(f"weights '{info.name}' are for {info.builder}, not {variant}; weights for {variant}: "
+                         f"{', '.join(list_weights(variant)) or 'none'}")
+    if path is None:
+        path = weights_file(info.name, download=download, progress=progress)
+    load_state_dict_checked(model, read_checkpoint(path)["model"], source=str(path))
+    model.weights_name = info.name  # kept by copies; refine="auto" follows the entry's refine
+    return model
+
+
+def neuflow_v1(weights: str | NeuFlowWeights | None = None, *, progress: bool = True, download: bool = False,
+               **overrides: Any) -> NeuFlow:
+    """NeuFlow v1 with the official dimensions, randomly initialised or with registry weights.
+
+    Args:
+        weights: None (random initialisation), a registry name (``"things"``, ``"sintel"``,
+            ``"synthetic"``) or a :class:`~neuflow.pretrained.NeuFlowWeights` member
+            (``NeuFlowWeights.DEFAULT``: the bundled weights). A file is loaded with
+            :func:`load_model` instead.
+        progress: show a progress bar while downloading.
+        download: fetch official weights that are not in the cache yet (nothing downloads
+            otherwise: such a name raises :class:`~neuflow.errors.MissingFileError` naming
+            ``neuflow weights fetch``).
+        **overrides: NeuFlow constructor arguments replacing the official ones (with weights, they
+            must fit the file: a mismatch raises :class:`~neuflow.errors.CheckpointError`).
+
+    Returns:
+        the model in train mode, as ``nn.Module`` builds it (``.eval()`` for inference); with
+        weights, ``model.weights_name`` is the entry's name.
+
+    Raises:
+        InputError: unknown weights, weights for another variant, or a ``weights`` of another type.
+
+    Example:
+        >>> model = neuflow_v1(weights=NeuFlowWeights.DEFAULT).eval()
+        >>> with torch.inference_mode():
+        ...     flow = model(torch.zeros(1, 3, 64, 96), torch.zeros(1, 3, 64, 96))[-1]
+        >>> flow.shape
+        torch.Size([1, 2, 64, 96])
+    """
+    return _neuflow("neuflow_v1", weights, progress=progress, download=download, overrides=overrides)
+
+
+def get_model(name: str, *, weights: str | NeuFlowWeights | None = None, progress: bool = True,
+              download: bool = False, **overrides: Any) -> NeuFlow:
+    """The variant called ``name`` (:func:`list_models`, or an alias such as ``"neuflow"``), built as
+    :func:`neuflow_v1` builds its own (same arguments).
+
+    Example:
+        >>> get_model("neuflow_test").config["feature_dim"]
+        14
+        >>> get_model("neuflow_test", weights="things")
+        Traceback (most recent call last):
+        ...
+        neuflow.errors.InputError: weights 'things' are for neuflow_v1, not neuflow_test; weights for neuflow_test: none
+    """
+    return _neuflow(canonical_variant(name), weights, progress=progress, download=download, overrides=overrides)
+
+
+def load_model(weights: WeightsArg = None, *, device: str | torch.device = "cpu", eval_mode: bool = True,
+               download: bool = False) -> NeuFlow:
+    """Build a NeuFlow and load weights into it: a registry entry or any weight file.
+
+    The weights argument is resolved once (:func:`neuflow.pretrained.resolve`); a registry entry
+    (by name, member, or a path to its file) is built by its builder, any other file is built as
+    its ``model_config`` says (:func:`neuflow.checkpoint.load_file`).
+
+    Args:
+        weights: a checkpoint path (official ``.pth``, project weights, training checkpoint or
+            ptlflow ``.ckpt``), a registry name (``"things"``, ``"sintel"``, ``"synthetic"``) or
+            :class:`~neuflow.pretrained.NeuFlowWeights` member, or None for the default weights
+            (:data:`neuflow.pretrained.DEFAULT_WEIGHTS`).
+        device: where to put the model.
+        eval_mode: return the model in eval mode.
+        download: fetch a registry file that is not cached yet (nothing downloads otherwise: a
+            name not fetched raises :class:`~neuflow.errors.MissingFileError` naming ``neuflow weights fetch``).
+
+    The model remembers the registry entry its file is (``model.weights_name``: ``"synthetic"``...,
+    None for other files), so that ``refine="auto"`` (:func:`neuflow.estimate_flow`) runs the
+    stage the registry records for these weights (:attr:`neuflow.pretrained.WeightsInfo.refine`).
+
+    Example:
+        >>> load_model().weights_name
+        'synthetic'
+        >>> model = load_model("things", download=True, device="cuda")  # doctest: +SKIP
+        >>> model = load_model("neuflow_things.pth")  # doctest: +SKIP
+    """
+    path, name = resolve(weights, download=download)
+    if name is not None:
+        model = _neuflow(weights_info(name).builder, name, progress=True, download=False, overrides={}, path=path)
+    else:
+        model = load_file(path)
+        model.weights_name = None
+    model.to(device)
+    return model.eval() if eval_mode else model
+
