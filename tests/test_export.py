@@ -55,6 +55,24 @@ def test_static_export_checks_and_matches_pytorch(static_onnx, model, pair):
 
 
 @pytest.mark.slow
+def test_export_keeps_the_refine_passes(pair, tmp_path):
+    import copy
+
+    import neuflow
+
+    torch.manual_seed(0)
+    two = neuflow.models.neuflow_test().eval()
+    two.refine_passes = 2
+    one = copy.deepcopy(two)
+    one.refine_passes = 1
+    report = export_onnx(two, tmp_path / "two.onnx", height=48, width=64)
+    assert report.max_abs_diff is not None and report.max_abs_diff <= TOLERANCE_PX  # parity with its two passes
+    got = estimate_flow(*pair, model=OnnxBackend(tmp_path / "two.onnx"))
+    assert np.abs(got - estimate_flow(*pair, model=two, precision="fp32")).max() <= TOLERANCE_PX
+    assert np.abs(got - estimate_flow(*pair, model=one, precision="fp32")).max() > 10 * TOLERANCE_PX
+
+
+@pytest.mark.slow
 def test_static_export_rejects_other_sizes_with_a_hint(static_onnx):
     path, _ = static_onnx
     x = torch.zeros(1, 3, 64, 64)

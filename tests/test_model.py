@@ -205,6 +205,30 @@ def test_stream_pieces_equal_forward():
             torch.testing.assert_close(model.decode(feats[i], feats[i + 1])[-1], model(frames[i], frames[i + 1])[-1])
 
 
+def test_refine_passes_repeat_the_1_8_refinement_on_the_same_weights(tmp_path):
+    torch.manual_seed(0)
+    model = neuflow.models.neuflow_test().eval()
+    img0, img1 = torch.rand(1, 3, 64, 80) * 255, torch.rand(1, 3, 64, 80) * 255
+    with torch.no_grad():
+        one = model(img0, img1, output="s8")[0]
+        f0, f1 = model.encode(img0), model.encode(img1)
+        a, b = model.cross_attn_s16(f0.s16, f1.s16)
+        g0 = model.merge_s8(torch.cat((f0.s8, torch.nn.functional.interpolate(a, scale_factor=2.0)), 1))
+        g1 = model.merge_s8(torch.cat((f1.s8, torch.nn.functional.interpolate(b, scale_factor=2.0)), 1))
+        second = one + model.refine_s8(g0, bilinear_warp(g1, one), one)  # a second pass, by hand
+        model.refine_passes = 2
+        two = model(img0, img1, output="s8")[0]
+    torch.testing.assert_close(two, second)
+    assert not torch.allclose(two, one)
+    neuflow.checkpoint.save_weights(tmp_path / "w.pt", model)  # saved weights keep it
+    assert neuflow.load_model(tmp_path / "w.pt").refine_passes == 2
+    assert neuflow.models.neuflow_test(refine_passes=3).config["refine_passes"] == 3
+    assert neuflow.models.neuflow_test().refine_passes == 1  # the official model's single pass
+    for bad in (0, 9, 1.5, True):
+        with pytest.raises(neuflow.InputError, match=r"refine_passes must be an integer in 1\.\.8, got"):
+            model.refine_passes = bad
+
+
 # ----------------------------------------------------------------- pure functions
 
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from helpers import warp_back
-from neuflow.data.rigid import RigidPairs, rigid_pairs
+from neuflow.data.rigid import RigidFlowDataset, RigidPairs, rigid_pairs
 from neuflow.data.synthetic.images import library_split, list_images
 from neuflow.errors import InputError, MissingFileError
 
@@ -70,3 +71,61 @@ def test_rigid_errors(tmp_path, library):
         rigid_pairs(1, image_folder=library, max_shift=-1)
     with pytest.raises(MissingFileError, match=r"does not exist .*training/textures/get\.sh"):
         rigid_pairs(1, image_folder=tmp_path / "nope")
+
+
+def test_rigid_training_data_uses_training_photographs_only(library):
+    files = list_images(str(library))
+    ds = RigidFlowDataset(50, size=(96, 128), image_folder=library, noise=0.0, gain=0.0)
+    assert set(ds.photos) == set(library_split(files, "train")) and not set(ds.photos) & set(library_split(files, "val"))
+    img0, img1, flow, valid = ds[3]
+    assert len(ds) == 50 and img0.shape == (3, 96, 128) and flow.shape == (2, 96, 128) and bool(valid.all())
+    a0, a1, f = (t.numpy().transpose(1, 2, 0) for t in (img0, img1, flow))
+    x, y = np.meshgrid(np.arange(128), np.arange(96))
+    inside = (x + f[..., 0] > 1) & (x + f[..., 0] < 126) & (y + f[..., 1] > 1) & (y + f[..., 1] < 94)
+    diff = np.abs(warp_back(a1, f) - a0)[inside].mean()
+    assert diff < 2.0 and np.abs(warp_back(a1, f + 1.0) - a0)[inside].mean() > 2 * diff  # exact flow
+    # sample i is a pure function of (seed, i); other indices and seeds give other pairs
+    assert all(torch.equal(u, v) for u, v in zip(ds[3], RigidFlowDataset(50, size=(96, 128), image_folder=library,
+                                                                         noise=0.0, gain=0.0)[3]))
+    assert not torch.equal(ds[4][2], flow) and not torch.equal(
+        RigidFlowDataset(50, size=(96, 128), image_folder=library, seed=1, noise=0.0, gain=0.0)[3][2], flow)
+
+
+def test_rigid_training_frames_get_their_own_noise_and_gain(library):
+    clean = RigidFlowDataset(4, size=(64, 96), image_folder=library, noise=0.0, gain=0.0)[0]
+    noisy = RigidFlowDataset(4, size=(64, 96), image_folder=library, noise=6.0, gain=0.1)[0]
+    assert torch.equal(clean[2], noisy[2])  # the same view and motion
+    d0, d1 = (noisy[i] - clean[i] for i in (0, 1))
+    assert 0.3 < d0.std() < 8 and not torch.allclose(d0, d1) and 0 <= noisy[0].min() and noisy[0].max() <= 255
+
+
+def test_rigid_training_data_errors(tmp_path, library):
+    with pytest.raises(InputError, match=r"length must be an integer >= 1, got 0"):
+        RigidFlowDataset(0, image_folder=library)
+    with pytest.raises(InputError, match=r"noise must be in \[0, 20\] and gain in \[0, 0\.5\], got noise=-1"):
+        RigidFlowDataset(4, image_folder=library, noise=-1)
+    with pytest.raises(InputError, match=r"max_zoom must be in \[0, 0\.5\], got 0\.9"):
+        RigidFlowDataset(4, image_folder=library, max_zoom=0.9)
+    with pytest.raises(IndexError, match=r"RigidFlowDataset index 4 out of range for length 4"):
+        RigidFlowDataset(4, size=(64, 96), image_folder=library)[4]
+    held_only = tmp_path / "held"
+    held_only.mkdir()
+    for f in library_split(list_images(str(library)), "val"):
+        (held_only / f.rsplit("/", 1)[1]).write_bytes(open(f, "rb").read())
+    with pytest.raises(MissingFileError, match=r"has no training photograph"):
+        RigidFlowDataset(4, image_folder=held_only)
+
+
+def test_rigid_part_of_a_training_mixture(library):
+    from neuflow.train.config import load_config
+    from neuflow.train.data import build_train_dataset
+
+    cfg = load_config(None, ["data.source=mixture", "data.crop=[64,96]", f"data.synthetic.image_folder={library}",
+                             "data.mixture=[{dataset: synthetic, length: 6}, {dataset: rigid, length: 2, times: 2}]"])
+    ds = build_train_dataset(cfg.data)
+    assert len(ds) == 6 + 2 * 2
+    rigid = ds.datasets[1]
+    assert isinstance(rigid, RigidFlowDataset) and rigid.size == (64, 96)
+    assert set(rigid.photos) == set(library_split(list_images(str(library)), "train"))  # data.synthetic's library
+    img0, _, flow, valid = ds[7]
+    assert img0.shape == (3, 64, 96) and flow.abs().max() < 30 + 0.2 * 60 and bool(valid.all())

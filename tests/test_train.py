@@ -77,6 +77,12 @@ def test_shipped_configs_load(name):
     assert cfg.optim.grad_clip == 1.0 and cfg.loss.weights == (0.2, 1.0) and cfg.loss.max_flow == 400
 
 
+@pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.yaml")), ids=lambda p: p.stem)
+def test_every_shipped_config_loads(path):
+    cfg = load_config(path)
+    assert cfg.model.variant == "neuflow_v1" and (cfg.data.source == "mixture") == bool(cfg.data.mixture)
+
+
 # ----------------------------------------------------------------------------- loss
 def test_loss_matches_official_definition():
     torch.manual_seed(0)

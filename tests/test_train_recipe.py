@@ -10,12 +10,14 @@ from pathlib import Path
 import pytest
 import torch
 
-from neuflow.errors import InputError
+from neuflow import load_model
+from neuflow.cli import main
+from neuflow.errors import CheckpointError, InputError
 from neuflow.models.attention import attention
 from neuflow.models.matching import global_correlation_softmax
 from neuflow.train import fit, load_config
 from neuflow.train.weights import export_weights
-from neuflow.train.fit import WeightAverage, resolve_train_precision
+from neuflow.train.fit import WeightAverage, build_model, resolve_train_precision
 from neuflow.train.state import load_training_checkpoint
 from neuflow.train.validate import selection_score
 from neuflow.models import neuflow_test
@@ -40,15 +42,14 @@ def test_auto_precision_follows_the_cpu(monkeypatch, native, expected):
     assert resolve_train_precision("fp32", torch.device("cpu")) == "fp32"
 
 
-def test_bf16_on_an_emulating_cpu_warns_once_with_the_reason(monkeypatch):
-    fit_mod = importlib.import_module("neuflow.train.fit")  # the package re-exports the function as fit
-
-    monkeypatch.setattr(fit_mod, "cpu_has_native_bf16", lambda: False)
-    with pytest.warns(UserWarning, match=r"no native bfloat16 .* emulated .* use precision: auto or fp32"):
+def test_bf16_on_an_emulating_cpu_warns_once_with_the_reason(emulated_bf16):
+    with pytest.warns(UserWarning, match=r"precision 'bf16' is emulated on this CPU \(a test imitates a CPU without "
+                                         r"bfloat16\), so a training step is 20-30x slower than fp32; use precision "
+                                         r"'fp32', or 'auto'"):
         assert resolve_train_precision("bf16", torch.device("cpu")) == "bf16"
-    monkeypatch.setattr(fit_mod, "cpu_has_native_bf16", lambda: True)
+    assert resolve_train_precision("auto", torch.device("cpu")) == "fp32"
     with warnings.catch_warnings():
-        warnings.simplefilter("error")
+        warnings.simplefilter("error")  # once per process
         resolve_train_precision("bf16", torch.device("cpu"))
 
 
@@ -75,7 +76,7 @@ def test_weight_average_is_the_exponential_average_of_the_states():
 
 
 @pytest.mark.slow
-def test_ema_run_validates_checkpoints_and_exports_the_average(tmp_path):
+def test_ema_run_validates_checkpoints_and_exports_the_average(tmp_path, capsys):
     result = fit(tiny(tmp_path, "max_steps=4", "val.every=2", "checkpoint_every=2", "optim.lr=1e-2",
                       "optim.ema_decay=0.5"))
     ckpt = load_training_checkpoint(result.checkpoint)
@@ -87,12 +88,36 @@ def test_ema_run_validates_checkpoints_and_exports_the_average(tmp_path):
     assert torch.equal(exported[name], ckpt["ema"][name].to(exported[name].dtype))
     assert meta["weights"] == "exponential moving average"
     assert "| weights | exponential moving average |" in (tmp_path / "w.md").read_text()
+    # every reader of a training checkpoint takes the average: load_model and --init, as the export does
+    assert torch.equal(load_model(result.checkpoint).state_dict()[name], ckpt["ema"][name])
+    init = build_model(tiny(tmp_path, f"init={result.checkpoint}"))
+    assert torch.equal(init.state_dict()[name], ckpt["ema"][name])
+    # exported to run with two passes of the 1/8 refinement: the file says so, and the card
+    export_weights(result.checkpoint, tmp_path / "w2.pt", card=tmp_path / "w2.md", refine_passes=2)
+    assert load_model(tmp_path / "w2.pt").refine_passes == 2 and load_model(tmp_path / "w.pt").refine_passes == 1
+    assert "| 1/8 refinement passes | 2 (trained with 1) |" in (tmp_path / "w2.md").read_text()
+    with pytest.raises(InputError, match=r"refine_passes must be an integer in 1\.\.8, got 0"):
+        export_weights(result.checkpoint, tmp_path / "w0.pt", refine_passes=0)
+    assert not (tmp_path / "w0.pt").exists()
+    assert main(["train", "--export", str(result.checkpoint), "-o", str(tmp_path / "w3.pt"), "--refine-passes", "3"]) == 0
+    assert load_model(tmp_path / "w3.pt").refine_passes == 3
+    capsys.readouterr()
+    assert main(["train", "--config", "x.yaml", "--refine-passes", "2"]) == 2  # only with --export
+    assert "--refine-passes goes with --export" in capsys.readouterr().err
+    broken = dict(torch.load(result.checkpoint, weights_only=True))
+    broken["ema"] = {**broken["ema"], name: torch.full_like(broken["ema"][name], float("nan"))}
+    torch.save(broken, tmp_path / "nan_ema.pt")
+    with pytest.raises(CheckpointError, match=r"nan_ema\.pt: weights .* hold \d+ NaN or infinite value"):
+        load_model(tmp_path / "nan_ema.pt")
     resumed = fit(tiny(tmp_path, "max_steps=6", "val.every=2", "checkpoint_every=2", "optim.lr=1e-2",
                        "optim.ema_decay=0.5"), resume="auto")
     assert resumed.start_step == 4 and resumed.step == 6
 
 
 def test_recipe_config_checks():
+    with pytest.raises(InputError, match=r"^config model\.refine_passes must be in 1\.\.8 \(the official model: 1\), got 0$"):
+        load_config(None, ["model.refine_passes=0"])
+    assert build_model(load_config(None, ["model.variant=neuflow_test", "model.refine_passes=2"])).refine_passes == 2
     with pytest.raises(InputError, match=r"optim\.ema_decay must be in \[0, 1\) .* got 1\.0"):
         load_config(None, ["optim.ema_decay=1.0"])
     with pytest.raises(InputError, match=r"val\.best 'select/score' averages val\.select_sets .* rigid of select_sets"):

@@ -21,7 +21,7 @@
 # Knobs (environment): NEUFLOW_GPU_BUDGET_S (training seconds, probe included; default 450),
 # NEUFLOW_GPU_CONFIG (configs/synthetic_v6.yaml), NEUFLOW_GPU_INIT (the bundled weights; none: from scratch),
 # NEUFLOW_GPU_BATCH (16), NEUFLOW_GPU_WORKERS (16), NEUFLOW_GPU_PROBE_STEPS (60), NEUFLOW_GPU_MIN_STEPS (20),
-# NEUFLOW_GPU_WORK
+# NEUFLOW_GPU_SEED (the data seed, 100: scenes the CPU phases, seeds 0-9, never drew), NEUFLOW_GPU_WORK
 # (run folders, default /tmp/neuflow-gpu), NEUFLOW_GPU_EXTRA (more --set overrides, space-separated;
 # the CPU test uses it for a tiny model).
 set -euo pipefail
@@ -31,6 +31,7 @@ budget="${NEUFLOW_GPU_BUDGET_S:-450}"
 config="${NEUFLOW_GPU_CONFIG:-configs/synthetic_v6.yaml}"
 init="${NEUFLOW_GPU_INIT:-src/neuflow/weights/neuflow_synthetic_v1.pt}"
 batch="${NEUFLOW_GPU_BATCH:-16}"
+seed="${NEUFLOW_GPU_SEED:-100}"
 workers="${NEUFLOW_GPU_WORKERS:-16}"
 probe_steps="${NEUFLOW_GPU_PROBE_STEPS:-60}"
 work="${NEUFLOW_GPU_WORK:-/tmp/neuflow-gpu}"
@@ -41,7 +42,7 @@ mkdir -p "$out"
 rm -rf "$work" && mkdir -p "$work"
 start=$(date +%s)
 
-sets=(--set "data.batch_size=$batch" --set "data.num_workers=$workers" --set log.progress=false
+sets=(--set "data.batch_size=$batch" --set "data.seed=$seed" --set "data.num_workers=$workers" --set log.progress=false
       --set log.tensorboard=false --set log.every=10 --set threads=null)
 if [[ ! -d training/textures/library ]]; then
     echo "no training/textures/library here: scikit-image's photographs stand in, no rigid split" >&2

@@ -24,7 +24,7 @@ from typing import Any
 
 import torch
 
-from .checkpoint import load_file, load_state_dict_checked, read_checkpoint
+from .checkpoint import check_model_config, load_file, load_state_dict_checked, read_checkpoint, trained_state
 from .errors import InputError
 from .models import VARIANTS, NeuFlow, build_variant, canonical_variant
 from .pretrained import NeuFlowWeights, WeightsArg, list_weights, resolve, weights_file, weights_info
@@ -53,7 +53,10 @@ def _neuflow(variant: str, weights: str | NeuFlowWeights | None, *, progress: bo
                          f"{', '.join(list_weights(variant)) or 'none'}")
     if path is None:
         path = weights_file(info.name, download=download, progress=progress)
-    load_state_dict_checked(model, read_checkpoint(path)["model"], source=str(path))
+    ckpt = read_checkpoint(path)
+    load_state_dict_checked(model, trained_state(ckpt), source=str(path))
+    if "refine_passes" not in overrides:  # the passes these weights were trained and measured with
+        model.refine_passes = check_model_config(ckpt.get("model_config") or {}, str(path)).get("refine_passes", 1)
     model.weights_name = info.name  # kept by copies; refine="auto" follows the entry's refine
     return model
 
@@ -72,7 +75,8 @@ def neuflow_v1(weights: str | NeuFlowWeights | None = None, *, progress: bool = 
             otherwise: such a name raises :class:`~neuflow.errors.MissingFileError` naming
             ``neuflow weights fetch``).
         **overrides: NeuFlow constructor arguments replacing the official ones (with weights, they
-            must fit the file: a mismatch raises :class:`~neuflow.errors.CheckpointError`).
+            must fit the file: a mismatch raises :class:`~neuflow.errors.CheckpointError`). With
+            weights, ``refine_passes`` defaults to the file's (what they were trained with).
 
     Returns:
         the model in train mode, as ``nn.Module`` builds it (``.eval()`` for inference); with

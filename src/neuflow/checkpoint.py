@@ -44,7 +44,7 @@ FORMAT = "neuflow"
 #: Allowed values of each NeuFlow constructor argument in a checkpoint's ``model_config`` (inclusive).
 MODEL_CONFIG_RANGES = {"feature_dim": (1, 512), "num_attention_layers": (0, 16), "ffn_expansion": (1, 16),
                        "refine_radius": (0, 16), "refine_width": (1, 512), "refine_layers": (0, 32),
-                       "upsample_factor": (8, 8)}
+                       "upsample_factor": (8, 8), "refine_passes": (1, 8)}
 #: The official v1 top-level modules; keys under other first components carry a wrapper prefix.
 OFFICIAL_MODULES = ("backbone", "cross_attn_s16", "flow_attn_s16", "merge_s8", "refine_s8", "conv_s8", "upsample_s1")
 
@@ -97,7 +97,20 @@ def read_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
     state = ckpt["model"]
     ckpt["model"] = official_keys(state)  # module./model./_orig_mod. prefixes removed
     check_state(ckpt["model"], path)
+    if "ema" in ckpt:  # a training checkpoint's weight average: checked like the weights
+        if not isinstance(ckpt["ema"], Mapping):
+            raise CheckpointError(f"{path}: its weight average ('ema') is a {type(ckpt['ema']).__name__}, "
+                                  "expected a state dict")
+        ckpt["ema"] = official_keys(ckpt["ema"])
+        check_state(ckpt["ema"], path)
     return ckpt
+
+
+def trained_state(ckpt: Mapping[str, Any]) -> dict[str, Tensor]:
+    """The weights a read checkpoint stands for: the weight average (``'ema'``) of a training
+    checkpoint that kept one, since its validation and ``best.pt`` selection used the average, else
+    its ``'model'``. :func:`load_file`, ``--init`` and ``neuflow train --export`` all take these."""
+    return ckpt["ema"] if "ema" in ckpt else ckpt["model"]
 
 
 def check_model_config(config: Any, source: str) -> dict[str, int]:
@@ -174,14 +187,14 @@ def load_state_dict_checked(model: torch.nn.Module, state: Mapping[str, Tensor],
 def load_file(path: str | os.PathLike, *, map_location: str | torch.device = "cpu") -> NeuFlow:
     """The NeuFlow in a weight file: :func:`read_checkpoint`, then the network its ``model_config``
     describes (the official v1 dimensions when it has none), loaded strictly (in train mode, on
-    ``map_location``).
+    ``map_location``) with :func:`trained_state` (a training checkpoint's weight average, if any).
 
     Raises:
         MissingFileError, CheckpointError: as :func:`read_checkpoint`; CheckpointError also when the
             weights do not fit the network (the message lists missing, unexpected and mis-shaped keys).
     """
     ckpt = read_checkpoint(path, map_location=map_location)
-    return model_from_config(ckpt.get("model_config"), ckpt["model"], source=str(path))
+    return model_from_config(ckpt.get("model_config"), trained_state(ckpt), source=str(path))
 
 
 def save_weights(path: str | os.PathLike, model: NeuFlow, *, model_config: Mapping[str, Any] | None = None,

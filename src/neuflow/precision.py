@@ -92,14 +92,16 @@ def cpu_has_native_bf16() -> bool:
 _warned_emulated_bf16: list[str] = []
 
 
-def warn_if_emulated_bf16(precision: str, device: str | torch.device = "cpu") -> None:
-    """Warn, once per process, when ``precision`` is bf16 on a CPU that only emulates bfloat16."""
+def warn_if_emulated_bf16(precision: str, device: str | torch.device = "cpu", *,
+                          cost: str = "it runs several times slower than fp32 (8x measured on an AMD EPYC Zen 3)"
+                          ) -> None:
+    """Warn, once per process, when ``precision`` is bf16 on a CPU that only emulates bfloat16;
+    ``cost`` says what that costs (inference and training measure it differently)."""
     if precision != "bf16" or torch.device(device).type != "cpu" or cpu_has_native_bf16() or _warned_emulated_bf16:
         return
     _warned_emulated_bf16.append(precision)
-    warnings.warn(f"precision 'bf16' is emulated on this CPU ({_no_native_bf16_reason()}), so it runs several times "
-                  "slower than fp32 (8x measured on an AMD EPYC Zen 3); use precision 'fp32', or 'auto', which picks "
-                  "fp32 here", UserWarning, stacklevel=3)
+    warnings.warn(f"precision 'bf16' is emulated on this CPU ({_no_native_bf16_reason()}), so {cost}; use precision "
+                  "'fp32', or 'auto', which picks fp32 here", UserWarning, stacklevel=3)
 
 
 def resolve_precision(precision: str, device: str | torch.device) -> str:

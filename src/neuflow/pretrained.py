@@ -139,8 +139,8 @@ WEIGHTS: dict[str, WeightsInfo] = {w.name: w for w in (
         num_params=3_847_042,
         training_data="procedurally generated scenes only (neuflow.data.synthetic)",
         license="Apache-2.0 (this project)",
-        metrics={"motorcycle/full/epe": 2.95, "motorcycle/half/epe": 2.35, "rigid/epe": 1.05,
-                 "synthetic/val/epe": 11.12},
+        metrics={"motorcycle/full/epe": 2.75, "motorcycle/half/epe": 2.27, "rigid/epe": 0.74,
+                 "synthetic/val/epe": 10.23},
         metrics_source="measured by this project (docs/model_card.md)",
         description="bundled default, trained by this project; far less accurate than the official weights",
         # refine: measured (docs/model_card.md): the stage wins on Motorcycle full and half size, the

@@ -74,6 +74,7 @@ def test_gpu_training_script_tiny_cpu_run(tmp_path):
     start = json.loads((out / "log.jsonl").read_text().splitlines()[0])["config"]
     assert (start["model"]["batch_norm"], start["schedule"]["kind"], start["optim"]["ema_decay"]) == \
         ("frozen", "constant", 0.999)  # the phase-6 recipe
+    assert start["data"]["seed"] == 100  # scenes no CPU phase drew
     summary = json.loads((out / "summary.json").read_text())
     assert summary["steps"] >= 4 and summary["batch_size"] == 2 and summary["pairs_per_s"] > 0
     import neuflow

@@ -16,7 +16,7 @@ import json
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-PHASES = ("phase1", "phase2", "phase3a", "phase3", "phase4", "phase5", "phase6", "phase7")
+PHASES = ("phase1", "phase2", "phase3a", "phase3", "phase4", "phase5", "phase6", "phase7", "phase8")
 
 
 def curve() -> list[dict]:

@@ -2,7 +2,8 @@
 
 Used for the A/B runs of training/default-weights/ab.md: every arm's checkpoints are measured on
 the same fixed splits, whatever the run itself validated on. A checkpoint holding a weight average
-(``optim.ema_decay > 0``) is measured with the average unless ``--raw``.
+(``optim.ema_decay > 0``) is measured with the average unless ``--raw``; ``--refine-passes 1 2 3``
+measures each file with that many passes of the 1/8 refinement (``NeuFlow.refine_passes``).
 
     python training/default-weights/validate_checkpoints.py runs/ab1-*/checkpoints/step_*.pt \\
         --json runs/ab1.json
@@ -32,22 +33,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--count", type=int, default=64, help="pairs of each synthetic and the rigid split")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--raw", action="store_true", help="measure the trained weights, not their average")
+    parser.add_argument("--refine-passes", type=int, nargs="+", default=[None],
+                        help="passes of the 1/8 refinement to measure (default: what each file says)")
     parser.add_argument("--json", help="write the results here (a list of rows)")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     val = ValConfig(sets=tuple(args.sets), synthetic_count=args.count, rigid_count=args.count)
     sets = build_val_sets(val, DataConfig())
     rows = []
-    for path in args.checkpoints:
+    for path, passes in ((p, n) for p in args.checkpoints for n in args.refine_passes):
         ckpt = read_checkpoint(path)
         state = ckpt["ema"] if "ema" in ckpt and not args.raw else ckpt["model"]
         model = model_from_config(ckpt.get("model_config") or {}, state, source=path).eval()
+        if passes is not None:
+            model.refine_passes = passes
         t0 = time.monotonic()
         metrics, _ = validate(model, sets)
         if all(f"{s}/epe" in metrics for s in args.select):
             metrics["select/score"] = selection_score(metrics, tuple(args.select))
         row = {"checkpoint": path, "step": ckpt.get("step"), "weights": "ema" if state is ckpt.get("ema") else "raw",
-               **metrics, "seconds": round(time.monotonic() - t0, 1)}
+               "refine_passes": model.refine_passes, **metrics, "seconds": round(time.monotonic() - t0, 1)}
         rows.append(row)
         print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()
                           if not k.endswith(("fl_all", "outlier_3px"))}), flush=True)

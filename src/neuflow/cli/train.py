@@ -32,6 +32,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="instead of training: write this training checkpoint as inference weights")
     parser.add_argument("-o", "--output", help="with --export: the weights file to write")
     parser.add_argument("--card", help="with --export: also write a Markdown model card here")
+    parser.add_argument("--refine-passes", type=int, default=None, metavar="N",
+                        help="with --export: the passes of the 1/8 refinement the weights run with (saved in "
+                             "the file; default: as trained)")
     parser.set_defaults(func=_run)
 
 
@@ -43,9 +46,11 @@ def _run(args: argparse.Namespace) -> int:
             raise InputError("--export needs -o/--output, the weights file to write")
         from ..train.weights import export_weights
 
-        meta = export_weights(args.export, args.output, card=args.card)
+        meta = export_weights(args.export, args.output, card=args.card, refine_passes=args.refine_passes)
         print(f"wrote {args.output} (step {meta['steps']})" + (f" and {args.card}" if args.card else ""))
         return 0
+    if args.refine_passes is not None:
+        raise InputError("--refine-passes goes with --export; for training, set it with --set model.refine_passes=N")
     from ..train import fit, load_config
     from ..train.config import apply_overrides
     from ..train.state import load_training_checkpoint, resolve_resume

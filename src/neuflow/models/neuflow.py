@@ -56,6 +56,9 @@ class NeuFlow(nn.Module):
         refine_width: width of the refinement CNN.
         refine_layers: number of width-to-width layers of the refinement CNN.
         upsample_factor: 1/8 -> full resolution factor of the convex upsampler.
+        refine_passes: how many times the 1/8 refinement runs, each pass warping image 1's features
+            by the flow so far and adding its correction (the official model: 1). The weights are
+            the same whatever the number, so it can be changed on a trained model.
 
     Shape:
         img0, img1: ``[B, 3, H, W]``, float RGB with values 0..255, any H, W >= 32.
@@ -77,12 +80,13 @@ class NeuFlow(nn.Module):
 
     def __init__(self, *, feature_dim: int = 90, num_attention_layers: int = 2, ffn_expansion: int = 1,
                  refine_radius: int = 3, refine_width: int = 96, refine_layers: int = 6,
-                 upsample_factor: int = 8) -> None:
+                 upsample_factor: int = 8, refine_passes: int = 1) -> None:
         super().__init__()
         #: Constructor arguments; saved in checkpoints so that any variant can be rebuilt.
         self.config = dict(feature_dim=feature_dim, num_attention_layers=num_attention_layers,
                            ffn_expansion=ffn_expansion, refine_radius=refine_radius, refine_width=refine_width,
-                           refine_layers=refine_layers, upsample_factor=upsample_factor)
+                           refine_layers=refine_layers, upsample_factor=upsample_factor, refine_passes=1)
+        self.refine_passes = refine_passes
         token_dim = feature_dim + 2  # + (y, x) coordinate channels
         self.backbone = Backbone(feature_dim=feature_dim)
         self.cross_attn_s16 = CrossAttention(token_dim, num_layers=num_attention_layers,
@@ -100,6 +104,17 @@ class NeuFlow(nn.Module):
         self.register_buffer("mean", torch.tensor(_IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(_IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
         self._init_weights()
+
+    @property
+    def refine_passes(self) -> int:
+        """Passes of the 1/8 refinement (``config["refine_passes"]``, so saved weights keep it)."""
+        return self.config["refine_passes"]
+
+    @refine_passes.setter
+    def refine_passes(self, value: int) -> None:
+        if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 8:
+            raise InputError(f"refine_passes must be an integer in 1..8, got {value!r}")
+        self.config["refine_passes"] = int(value)
 
     def _init_weights(self) -> None:
         for p in self.parameters():
@@ -175,8 +190,9 @@ class NeuFlow(nn.Module):
         f0_s8 = self.merge_s8(torch.cat((frame0.s8, F.interpolate(f0_s16, scale_factor=2.0, mode="nearest")), 1))
         f1_s8 = self.merge_s8(torch.cat((frame1.s8, F.interpolate(f1_s16, scale_factor=2.0, mode="nearest")), 1))
         flow_s8 = F.interpolate(flow_s16, scale_factor=2.0, mode="nearest") * 2  # [B, 2, H/8, W/8]
-        warped = bilinear_warp(f1_s8, flow_s8)
-        flow_s8 = flow_s8 + self.refine_s8(f0_s8, warped, flow_s8).float()
+        for _ in range(self.refine_passes):  # the official model: one pass
+            warped = bilinear_warp(f1_s8, flow_s8)
+            flow_s8 = flow_s8 + self.refine_s8(f0_s8, warped, flow_s8).float()
 
         if output == "s8":
             return [flow_s8]

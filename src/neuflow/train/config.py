@@ -42,11 +42,14 @@ class ModelConfig:
         channels_last: keep the weights and input images in channels-last memory format (the same
             numbers, laid out as oneDNN and cuDNN convolutions prefer: 1.14x faster training steps on
             2 Sapphire Rapids cores in bf16; benchmarks/README.md).
+        refine_passes: passes of the 1/8 refinement (:attr:`neuflow.models.NeuFlow.refine_passes`;
+            the official model: 1), trained through all of them and saved with the weights.
     """
 
     variant: Literal["neuflow_v1", "neuflow_test"] = "neuflow_v1"
     batch_norm: BatchNormMode = "batch"
     channels_last: bool = True
+    refine_passes: int = 1
 
 
 @dataclass(frozen=True)
@@ -55,17 +58,20 @@ class MixturePart:
 
     Attributes:
         dataset: ``"chairs"``, ``"things"``, ``"sintel"``, ``"kitti"``, ``"hd1k"``, ``"folder"``
-            (:class:`neuflow.data.datasets.FolderFlowDataset`) or ``"synthetic"``.
+            (:class:`neuflow.data.datasets.FolderFlowDataset`), ``"synthetic"`` or ``"rigid"``
+            (:class:`neuflow.data.rigid.RigidFlowDataset`: training photographs moved by small
+            homographies).
         times: repetitions in the mixture (the official mix uses 40x Sintel, 200x KITTI...).
         path: its folder, or a folder holding it (default: its official or torchvision folder
-            name under ``data.root``; needed for ``folder``).
+            name under ``data.root``; needed for ``folder``); for ``rigid`` the photograph library
+            (default: ``data.synthetic.image_folder``, else ``training/textures/library``).
         pass_name: ``"clean"``, ``"final"`` or ``"both"`` (things, sintel).
         scale: log2 scale range of the augmentation.
         flip: random flips.
-        length: ``synthetic`` only: number of scenes.
+        length: ``synthetic`` and ``rigid`` only: number of distinct samples.
     """
 
-    dataset: Literal["chairs", "things", "sintel", "kitti", "hd1k", "folder", "synthetic"]
+    dataset: Literal["chairs", "things", "sintel", "kitti", "hd1k", "folder", "synthetic", "rigid"]
     times: int = 1
     path: str | None = None
     pass_name: Literal["clean", "final", "both"] = "clean"
@@ -283,6 +289,8 @@ def _validate(cfg: TrainConfig) -> None:
         raise InputError(f"config data.sample_retries must be >= 0, got {cfg.data.sample_retries}")
     if cfg.data.num_workers < 0:
         raise InputError(f"config data.num_workers must be >= 0, got {cfg.data.num_workers}")
+    if not 1 <= cfg.model.refine_passes <= 8:
+        raise InputError(f"config model.refine_passes must be in 1..8 (the official model: 1), got {cfg.model.refine_passes}")
     for name, size in (("data.crop", cfg.data.crop), ("val.synthetic_size", cfg.val.synthetic_size)):
         if min(size) < 32:
             raise InputError(f"config {name} must be at least 32x32 (the model's minimum), got {list(size)}")
@@ -389,7 +397,10 @@ def load_config(path: str | os.PathLike | None, overrides: Sequence[str] = ()) -
     try:
         return apply_overrides(tree, overrides)
     except InputError as exc:
-        raise InputError(f"{path or 'config'}: {exc}") from None
+        message = str(exc)
+        if path is None and message.startswith("config "):
+            raise InputError(message) from None  # it names the config already
+        raise InputError(f"{path or 'config'}: {message}") from None
 
 
 def apply_overrides(tree: Mapping[str, Any], overrides: Sequence[str] = ()) -> TrainConfig:

@@ -213,6 +213,11 @@ def _mixture_part(part: MixturePart, cfg: DataConfig, seed: int) -> Dataset:
     if part.dataset == "synthetic":
         return registry.build("synthetic", count=part.length, size=cfg.crop, seed=seed,
                               synthetic_config=synthetic_config(cfg))
+    if part.dataset == "rigid":
+        from ..data.rigid import RigidFlowDataset
+
+        return RigidFlowDataset(part.length, size=tuple(cfg.crop), seed=seed,
+                                image_folder=part.path or cfg.synthetic.get("image_folder"))
     if part.path is None and part.dataset == "folder":
         raise InputError("config data.mixture: a 'folder' part needs path: (the folder holding images/ and flow/)")
     info = registry.dataset_info(part.dataset)

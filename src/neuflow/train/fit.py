@@ -8,7 +8,6 @@ import math
 import os
 import signal
 import time
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -18,11 +17,11 @@ import torch.nn as nn
 from torch import Tensor
 from torch.nn.parallel import DistributedDataParallel
 
-from ..checkpoint import load_state_dict_checked, read_checkpoint
+from ..checkpoint import load_state_dict_checked, read_checkpoint, trained_state
 from ..errors import InputError, TrainingError
 from ..models import NeuFlow, build_variant
 from ..pretrained import resolve_weights
-from ..precision import autocast, cpu_has_native_bf16, cpu_name
+from ..precision import autocast, cpu_has_native_bf16, cpu_name, warn_if_emulated_bf16
 from . import distributed as dist_utils
 from .config import TrainConfig, config_to_dict, save_config
 from .data import build_loader, build_train_dataset, build_val_sets, next_batch
@@ -61,10 +60,10 @@ class FitResult:
 def build_model(cfg: TrainConfig) -> NeuFlow:
     """The configured NeuFlow variant, initialised from ``cfg.seed`` (and ``cfg.init`` weights)."""
     torch.manual_seed(cfg.seed)
-    model = build_variant(cfg.model.variant)
+    model = build_variant(cfg.model.variant, refine_passes=cfg.model.refine_passes)
     if cfg.init is not None:
         path = resolve_weights(cfg.init)  # a weights name -> its file
-        load_state_dict_checked(model, read_checkpoint(path)["model"], source=str(path))
+        load_state_dict_checked(model, trained_state(read_checkpoint(path)), source=str(path))  # the average, if any
     return model
 
 
@@ -114,9 +113,7 @@ def resolve_train_precision(precision: str, device: torch.device) -> str:
         if device.type == "cuda":
             return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
         return "bf16" if cpu_has_native_bf16() else "fp32"
-    if precision == "bf16" and device.type == "cpu" and not cpu_has_native_bf16():
-        warnings.warn("precision bf16: this CPU has no native bfloat16 (no AMX or AVX512-BF16), so bf16 is emulated "
-                      "and a training step is 20-30x slower than fp32; use precision: auto or fp32", stacklevel=2)
+    warn_if_emulated_bf16(precision, device, cost="a training step is 20-30x slower than fp32")
     return precision
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from .._fileio import atomic_write_bytes, check_not_input, same_file
-from ..checkpoint import model_from_config, save_weights
+from ..checkpoint import model_from_config, save_weights, trained_state
 from ..errors import InputError
 from .state import load_training_checkpoint
 
@@ -54,6 +54,8 @@ def model_card(meta: dict[str, Any], *, title: str) -> str:
         f"| wall time | {meta['wall_time_h']} h |",
         f"| precision | {meta['precision']} |",
         f"| weights | {meta.get('weights', 'trained weights')} |",
+        *([f"| 1/8 refinement passes | {passes['exported']} (trained with {passes['trained']}) |"]
+          if (passes := meta.get("refine_passes")) else []),
         f"| optimiser | AdamW lr {meta['optim'].get('lr')}, wd {meta['optim'].get('weight_decay')}, "
         f"clip {meta['optim'].get('grad_clip')} |",
         f"| schedule | {meta['schedule'].get('kind')} |",
@@ -69,13 +71,15 @@ def model_card(meta: dict[str, Any], *, title: str) -> str:
 
 
 def export_weights(checkpoint: str | os.PathLike, output: str | os.PathLike, *,
-                   card: str | os.PathLike | None = None) -> dict[str, Any]:
+                   card: str | os.PathLike | None = None, refine_passes: int | None = None) -> dict[str, Any]:
     """Write the model of a training checkpoint as inference weights (and optionally a model card).
 
     Args:
         checkpoint: a training checkpoint (``step_*.pt`` or ``best.pt``).
         output: the weights file (loadable by :func:`neuflow.load_model`).
         card: where to write the Markdown model card (None: no card).
+        refine_passes: passes of the 1/8 refinement the weights are to run with
+            (:attr:`neuflow.models.NeuFlow.refine_passes`, saved in the file); None: as trained.
 
     Returns:
         the ``meta`` dict stored in the weights.
@@ -87,9 +91,13 @@ def export_weights(checkpoint: str | os.PathLike, output: str | os.PathLike, *,
             raise InputError(f"--card {card} and -o {output} are the same file: give the model card its own path")
     ckpt = load_training_checkpoint(checkpoint)
     averaged = "ema" in ckpt  # a run with optim.ema_decay > 0: its validation and selection used the average
-    model = model_from_config(ckpt["model_config"], ckpt["ema"] if averaged else ckpt["model"], source=str(checkpoint))
+    model = model_from_config(ckpt["model_config"], trained_state(ckpt), source=str(checkpoint))
+    trained_passes = model.refine_passes
+    if refine_passes is not None:
+        model.refine_passes = refine_passes  # checked there: an integer in 1..8
     meta = weights_meta(ckpt, str(checkpoint))
     meta["weights"] = "exponential moving average" if averaged else "trained weights"
+    meta["refine_passes"] = {"trained": trained_passes, "exported": model.refine_passes}
     save_weights(output, model, meta=meta)
     if card is not None:
         atomic_write_bytes(card, model_card(meta, title=Path(output).name).encode())

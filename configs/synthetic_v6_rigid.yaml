@@ -1,0 +1,73 @@
+# The phase-6 recipe (configs/synthetic_v6.yaml) with a quarter of the pairs from the rigid training
+# data (neuflow.data.rigid.RigidFlowDataset): the library's training photographs moved by small
+# homographies, every pixel valid, so that sub-pixel precision on real texture gets its own share of
+# the loss (training/default-weights/ab.md, A/B 7). Needs the photograph library (training/textures/get.sh):
+#   neuflow train --config configs/synthetic_v6_rigid.yaml --init src/neuflow/weights/neuflow_synthetic_v1.pt
+out_dir: runs/default-v6-rigid
+max_steps: 100000
+checkpoint_every: 250
+keep_last: 3
+precision: auto        # bf16 on CPUs with AMX/AVX512-BF16, fp32 where bf16 would be emulated
+threads: 1             # training gets one core while other work runs (2 on an idle 2-core machine)
+model:
+  variant: neuflow_v1
+  batch_norm: frozen
+data:
+  source: mixture
+  mixture:             # 3 synthetic scenes to 1 rigid pair, in a shuffled order
+    - {dataset: synthetic, length: 300000}
+    - {dataset: rigid, length: 100000}
+  crop: [320, 448]
+  shuffle: true
+  batch_size: 4
+  num_workers: 0
+  synthetic:
+    builtin_images: false
+    image_folder: training/textures/library
+    image_share: 0.5
+    num_foreground: [8, 20]
+    object_size: [0.03, 0.35]
+    shape_weights: [1.0, 1.0, 1.5, 1.0, 0.6]   # polygon, ellipse, blob, bar, spokes
+    stereo_share: 0.7
+    stereo:
+      background: [7, 50]
+      nearer: [0, 30]
+      max_disparity: 80
+      ground_share: 0.3
+    camera_share: 0.4
+    photometric:
+      motion_blur_prob: 0.15
+      contrast: 0.15
+    background:
+      displacement_bins: [[0, 2, 0.12], [2, 10, 0.28], [10, 30, 0.30], [30, 55, 0.20], [55, 80, 0.10]]
+      rotation_deg: 4.0
+      zoom: 0.08
+      shear: 0.03
+      perspective_prob: 0.3
+    foreground:
+      displacement_bins: [[0, 2, 0.12], [2, 10, 0.28], [10, 30, 0.30], [30, 55, 0.20], [55, 80, 0.10]]
+optim:
+  lr: 5.0e-5
+  weight_decay: 1.0e-4
+  grad_clip: 1.0
+  ema_decay: 0.999
+schedule:
+  kind: constant
+loss:
+  weights: [0.2, 1.0]
+  max_flow: 400
+  s16_weights: [0.2, 0.2]
+  match_weight: 1.0
+val:
+  every: 500
+  sets: [synthetic_default, stereo, rigid, motorcycle]
+  synthetic_count: 64
+  synthetic_size: [256, 320]
+  rigid_count: 64
+  rigid_size: [320, 448]
+  best: select/score
+  # synthetic_default is logged, not selected on: its motions reach 130 px, past the 80 px this data
+  # stops at by design, so it measures the large-motion loss the recipe accepts (training/default-weights/ab.md)
+  select_sets: [stereo, rigid]
+log:
+  every: 10
