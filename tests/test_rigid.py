@@ -102,6 +102,8 @@ def test_rigid_training_frames_get_their_own_noise_and_gain(library):
 def test_rigid_training_data_errors(tmp_path, library):
     with pytest.raises(InputError, match=r"length must be an integer >= 1, got 0"):
         RigidFlowDataset(0, image_folder=library)
+    with pytest.raises(InputError, match=r"seed must be an integer >= 0, got -1"):
+        RigidFlowDataset(4, image_folder=library, seed=-1)
     with pytest.raises(InputError, match=r"noise must be in \[0, 20\] and gain in \[0, 0\.5\], got noise=-1"):
         RigidFlowDataset(4, image_folder=library, noise=-1)
     with pytest.raises(InputError, match=r"max_zoom must be in \[0, 0\.5\], got 0\.9"):

@@ -199,9 +199,9 @@ class RigidFlowDataset(Dataset):
     def __init__(self, length: int, *, size: tuple[int, int] = (320, 448), seed: int = 0,
                  image_folder: str | Path | None = None, max_shift: float = 30.0, max_rotation_deg: float = 4.0,
                  max_zoom: float = 0.08, noise: float = 2.0, gain: float = 0.04) -> None:
-        for name, value in (("length", length), ("seed", seed)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < (1 if name == "length" else 0):
-                raise InputError(f"{name} must be an integer >= {1 if name == 'length' else 0}, got {value!r}")
+        for name, value, low in (("length", length, 1), ("seed", seed, 0)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise InputError(f"{name} must be an integer >= {low}, got {value!r}")
         if not 0 <= noise <= 20 or not 0 <= gain <= 0.5:
             raise InputError(f"noise must be in [0, 20] and gain in [0, 0.5], got noise={noise!r}, gain={gain!r}")
         self.size = _check_motion(size, max_shift, max_rotation_deg, max_zoom)
