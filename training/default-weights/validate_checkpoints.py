@@ -18,7 +18,7 @@ import time
 
 import torch
 
-from neuflow.checkpoint import model_from_config, read_checkpoint
+from neuflow.checkpoint import model_from_config, read_checkpoint, trained_state
 from neuflow.train.config import DataConfig, ValConfig
 from neuflow.train.data import build_val_sets
 from neuflow.train.validate import selection_score, validate
@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for path, passes in ((p, n) for p in args.checkpoints for n in args.refine_passes):
         ckpt = read_checkpoint(path)
-        state = ckpt["ema"] if "ema" in ckpt and not args.raw else ckpt["model"]
+        state = ckpt["model"] if args.raw else trained_state(ckpt)
         model = model_from_config(ckpt.get("model_config") or {}, state, source=path).eval()
         if passes is not None:
             model.refine_passes = passes
