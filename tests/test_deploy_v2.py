@@ -183,6 +183,8 @@ def test_cli_exports_a_v2_file_that_bare_onnxruntime_runs(tiny, tmp_path, capsys
         other = model(img0, img1, iters_s8=8)[-1]
     assert _error(torch.from_numpy(got), ref) <= 1e-3 and float(ref.abs().max()) > 0.1
     assert float((torch.from_numpy(got) - other).abs().max()) > 1e-2  # really the 3 iterations
+    from neuflow.backends import OnnxBackend, family
+    assert family(OnnxBackend(out)) == "neuflow_v2"  # its memory estimate counts v2's correlation volumes
     save_weights(tmp_path / "v1.pt", neuflow.models.neuflow_test())
     assert main(["export", "onnx", "--weights", str(tmp_path / "v1.pt"), "-o", str(tmp_path / "v1.onnx"),
                  "--height", "48", "--width", "64", "--iters-s8", "3"]) == 2  # one line, before any export

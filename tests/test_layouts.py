@@ -126,7 +126,7 @@ def test_tensor_output_stays_on_cuda(tmp_path):
 
 # ----------------------------------------------------------------------------- ONNX: any size, followable hints
 @pytest.mark.slow
-@pytest.mark.parametrize("padding", ["sintel", "kitti"])
+@pytest.mark.parametrize("padding", ["kitti"])  # "sintel", the default: tests/test_export.py's dynamic export
 def test_dynamic_onnx_file_takes_any_size_in_plain_onnxruntime(tmp_path, padding):
     ort = pytest.importorskip("onnxruntime")
     from neuflow.inference.export import export_onnx

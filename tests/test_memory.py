@@ -125,6 +125,33 @@ def test_opencv_out_of_memory_in_the_refinement_is_one_line(monkeypatch):
         refine_flow(img, img, np.zeros((64, 96, 2), np.float32))
 
 
+# ----------------------------------------------------------------------------- NeuFlow v2's correlation volumes
+def test_the_v2_estimate_grows_with_the_square_of_the_pixels():
+    # v2's all-pairs correlation at 1/8 holds (h*w/64)^2 fp32 entries: 604 MB at 768x1024 (measured peak above
+    # the fixed cost: 0.96 GB), 35 GB at 2000x3000, where v1's whole pass needs about 2 GB
+    v1 = [memory.inference_bytes(1, 768 * k, 1024 * k) for k in (1, 2)]
+    v2 = [memory.inference_bytes(1, 768 * k, 1024 * k, "neuflow_v2") for k in (1, 2)]
+    assert v1[1] == 4 * v1[0] and v2[1] > 11 * v2[0]
+    assert 0.9e9 < v2[0] < 1.2e9 and memory.inference_bytes(1, 2000, 3000, "neuflow_v2") > 35e9
+    assert memory.inference_bytes(3, 100, 100, "neuflow_v2") == 3 * memory.inference_bytes(1, 112, 112, "neuflow_v2")
+    with pytest.raises(ValueError, match="architecture must be one of"):
+        memory.inference_bytes(1, 64, 64, "raft")
+
+
+def test_a_v2_input_too_large_for_its_correlation_volume_is_refused_with_a_number(monkeypatch):
+    import neuflow
+
+    v2 = neuflow.models.neuflow_v2_test().eval()
+    img = np.zeros((1536, 2048, 3), np.uint8)
+    v1_need = memory.inference_bytes(1, 1536, 2048)
+    monkeypatch.setattr(api, "available_bytes", lambda device: 3 * v1_need)  # v1 would fit
+    with pytest.raises(InputError) as info:
+        estimate_flow(img, img, model=v2, refine="none", scale=1.0)  # the default caps the network at 768 px
+    message = str(info.value)
+    assert "\n" not in message and message.startswith("1536x2048 images (network input 1536x2048) need about ")
+    assert _needed(message) > 9 and "shrink them with max_side=" in message  # 9.7 GB: the 1/8 volume alone is 9.7e9
+
+
 # ----------------------------------------------------------------------------- the benchmark
 def test_bench_refuses_a_size_that_cannot_fit_before_anything_runs(model, monkeypatch):
     import neuflow.bench.run as run

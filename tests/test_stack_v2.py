@@ -104,10 +104,17 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         pass
 
 
+HUB_PATH = "/Study-is-happy/neuflow-v2/resolve/main/model.safetensors"  # where huggingface.co serves the mixin's file
+
+
 @pytest.fixture(scope="module")
 def served():
     data = _official_v2_bytes()
     _Handler.routes = {"/good/neuflow_v2_things.pth": data}
+    safetensors = pytest.importorskip("safetensors.torch")
+    state = torch.load(io.BytesIO(data), weights_only=True)["model"]
+    _Handler.routes["/hub" + HUB_PATH] = safetensors.save(state)
+    _Handler.routes["/bad-hub" + HUB_PATH] = safetensors.save(state)[:-1000]  # truncated data, complete header
     with loopback_server(_Handler) as url:
         yield url, data
 
@@ -154,6 +161,67 @@ def test_fetch_by_name_then_every_front_door(home, served, monkeypatch, tmp_path
     np.testing.assert_allclose(read_flow(tmp_path / "out" / "a.flo")[0], flow, atol=1e-4)
     assert main(["weights", "path", "v2_things"]) == 0 and capsys.readouterr().out.strip().endswith(
         "neuflow_v2_things.pth")
+
+
+def test_v2_mixed_from_the_hugging_face_hub(home, served, monkeypatch, capsys):
+    # the official README's infer_hf.py loads neuflow_mixed.pth's weights from the Hub repository
+    # Study-is-happy/neuflow-v2 (a PyTorchModelHubMixin model: model.safetensors); HF_ENDPOINT points at a mirror
+    url, data = served
+    monkeypatch.delenv("HF_ENDPOINT", raising=False)
+    assert registry.weights_info("v2_mixed").hub_url == "https://huggingface.co" + HUB_PATH
+    assert [i.name for i in registry.WEIGHTS.values() if i.hub_repo] == ["v2_mixed"]
+    monkeypatch.setenv("HF_ENDPOINT", f"{url}/bad-hub")
+    with pytest.raises(DownloadError, match=r"^.*/model.safetensors is not the expected file \(the downloaded file is "
+                                            r"not a readable safetensors file: .*\); nothing was saved"):
+        registry.fetch_weights("v2_mixed", progress=False, source="hub")
+    assert _leftovers(home) == []
+    monkeypatch.setenv("HF_ENDPOINT", f"{url}/hub")
+    assert main(["weights", "fetch", "v2_mixed", "--source", "hub", "--no-progress"]) == 0
+    path = home / "neuflow_v2_mixed.safetensors"
+    assert f"v2_mixed: {path} (downloaded from {url}/hub{HUB_PATH})" in capsys.readouterr().out
+    assert registry.weights_path("v2_mixed") == path and registry.is_available("v2_mixed")
+    record = home.parent / "digests" / "neuflow_v2_mixed.safetensors.sha256"  # recorded on first use
+    assert main(["weights", "list"]) == 0
+    listing = capsys.readouterr().out
+    assert f"  hub       {url}/hub{HUB_PATH} (--source hub)" in listing
+    assert f"  recorded  neuflow_v2_mixed.safetensors: {record.read_text().strip()} (at its first fetch: {record})" \
+        in listing and listing.count("  recorded  ") == 1
+    model = load_model("v2_mixed")
+    official = torch.load(io.BytesIO(data), weights_only=True)["model"]
+    assert isinstance(model, NeuFlowV2) and model.weights_info is registry.WEIGHTS["v2_mixed"]
+    assert all(torch.equal(model.state_dict()[k], v) for k, v in official.items())
+    assert main(["weights", "fetch", "v2_mixed", "--source", "hub", "--no-progress"]) == 0
+    assert "already cached and checked; `neuflow weights fetch v2_mixed --source hub --force`" in capsys.readouterr().out
+    assert main(["weights", "fetch", "v2_mixed", "v2_things", "--source", "hub", "--no-progress"]) == 2
+    assert "--source hub: v2_things have no Hugging Face Hub source (entries with one: v2_mixed)" in \
+        capsys.readouterr().err
+    with pytest.raises(InputError, match="weights 'v2_sintel' have no Hugging Face Hub source"):
+        registry.fetch_weights("v2_sintel", source="hub")
+    with pytest.raises(InputError, match="source must be 'github' or 'hub', got 'gitlab'"):
+        registry.fetch_weights("v2_mixed", source="gitlab")
+
+
+def test_a_safetensors_file_is_read_by_the_loader(served, tmp_path, monkeypatch):
+    safetensors = pytest.importorskip("safetensors.torch")
+    official = torch.load(io.BytesIO(served[1]), weights_only=True)["model"]
+    path = tmp_path / "v2.safetensors"
+    safetensors.save_file({f"module.{k}": v.contiguous() for k, v in official.items()}, str(path))  # DDP's prefix
+    model = load_model(path)  # the family from the keys, as for a bare .pth state dict
+    assert isinstance(model, NeuFlowV2) and model.weights_info is None
+    assert all(torch.equal(model.state_dict()[k], v) for k, v in official.items())
+    bad = tmp_path / "nan.safetensors"
+    state = {k: v.clone() for k, v in official.items()}
+    next(v for v in state.values() if v.is_floating_point()).fill_(float("nan"))
+    safetensors.save_file(state, str(bad))
+    with pytest.raises(CheckpointError, match="NaN or infinite"):
+        load_model(bad)
+    import builtins
+    real_import = builtins.__import__
+    monkeypatch.setattr(builtins, "__import__", lambda name, *a, **k: (_ for _ in ()).throw(ImportError(name))
+                        if name.startswith("safetensors") else real_import(name, *a, **k))
+    with pytest.raises(CheckpointError, match=r"is a safetensors file: reading it needs the safetensors package "
+                                              r"\(pip install safetensors, or pip install 'neuflow\[hub\]'\)"):
+        load_model(path)
 
 
 # ----------------------------------------------------------------------------- API and CLI on the tiny variant

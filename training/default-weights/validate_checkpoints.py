@@ -3,7 +3,8 @@
 Used for the A/B runs of training/default-weights/ab.md: every arm's checkpoints are measured on
 the same fixed splits, whatever the run itself validated on. A checkpoint holding a weight average
 (``optim.ema_decay > 0``) is measured with the average unless ``--raw``; ``--refine-passes 1 2 3``
-measures each file with that many passes of the 1/8 refinement (``NeuFlow.refine_passes``).
+measures each file with that many passes of the 1/8 refinement (``NeuFlow.refine_passes``; NeuFlow v1
+only: a NeuFlow v2 file runs its own default iteration counts).
 
     python training/default-weights/validate_checkpoints.py runs/ab1-*/checkpoints/step_*.pt \\
         --json runs/ab1.json
@@ -51,13 +52,15 @@ def main(argv: list[str] | None = None) -> int:
         state = ckpt["model"] if args.raw else trained_state(ckpt)
         model = model_from_config(ckpt.get("model_config") or {}, state, source=path).eval()
         if passes is not None:
+            if not hasattr(model, "refine_passes"):
+                parser.error(f"--refine-passes is a NeuFlow v1 count; {path} holds a {type(model).__name__}")
             model.refine_passes = passes
         t0 = time.monotonic()
         metrics, _ = validate(model, sets)
         if all(f"{s}/epe" in metrics for s in args.select):
             metrics["select/score"] = selection_score(metrics, tuple(args.select))
         row = {"checkpoint": path, "step": ckpt.get("step"), "weights": "ema" if state is ckpt.get("ema") else "raw",
-               "refine_passes": model.refine_passes, **metrics, "seconds": round(time.monotonic() - t0, 1)}
+               "refine_passes": getattr(model, "refine_passes", None), **metrics, "seconds": round(time.monotonic() - t0, 1)}
         rows.append(row)
         print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()
                           if not k.endswith(("fl_all", "outlier_3px"))}), flush=True)

@@ -16,13 +16,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from .base import FlowBackend, FlowFn, FunctionBackend, check_output
+from .base import FlowBackend, FlowFn, FunctionBackend, check_output, family
 from .cache import cached_backend, clear_backend_cache
 from .pytorch import TorchBackend
 from .select import AUTO_OPENVINO_MIN_FRAMES, as_backend, open_backend, openvino_available, resolve, resolve_backend
 
 __all__ = ["AUTO_OPENVINO_MIN_FRAMES", "FlowBackend", "FlowFn", "FunctionBackend", "OnnxBackend",
-           "OpenVinoBackend", "TorchBackend", "as_backend", "cached_backend", "check_output",
+           "OpenVinoBackend", "TorchBackend", "as_backend", "cached_backend", "check_output", "family",
            "clear_backend_cache", "open_backend", "openvino_available", "resolve", "resolve_backend"]
 
 

@@ -20,7 +20,7 @@ import torch
 from torch import Tensor
 
 from ..core.errors import InputError
-from ..models import FrameFeatures, NeuFlow
+from ..models import FrameFeatures, NeuFlow, NeuFlowV2
 from ..core.options import FLOW_OUTPUTS, PadMode, check_choice
 
 #: A flow method other than NeuFlow: ``(img0, img1)`` ``[B, 3, H, W]`` 0..255 -> flow ``[B, 2, H, W]``.
@@ -65,6 +65,15 @@ class FlowBackend(Protocol):
     def decode(self, frame0: FrameFeatures, frame1: FrameFeatures, *, output: str = "full") -> list[Tensor]:
         """The flow from two frames' features (only where ``streaming``), as :meth:`neuflow.NeuFlow.decode`."""
         ...
+
+
+def family(backend: FlowBackend) -> str:
+    """The NeuFlow family (``"neuflow_v1"`` or ``"neuflow_v2"``) a backend runs, for its memory
+    estimate (:func:`neuflow.core.memory.inference_bytes`): its network's, an ONNX file's recorded
+    ``architecture``, else ``"neuflow_v1"`` (a classical method, or another network, run as a backend)."""
+    if backend.network is not None:
+        return "neuflow_v2" if isinstance(backend.network, NeuFlowV2) else "neuflow_v1"
+    return getattr(backend, "architecture", "neuflow_v1")
 
 
 def check_output(backend: FlowBackend, output: str) -> None:

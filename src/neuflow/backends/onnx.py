@@ -116,6 +116,9 @@ class OnnxBackend(FlowBackend):
         self.input_size = (dims[2], dims[3]) if static else None
         meta = self.session.get_modelmeta().custom_metadata_map
         self.padding = meta.get("neuflow_padding", "sintel")
+        #: The family it was exported from (``neuflow_architecture``; files written before it was
+        #: recorded are NeuFlow v1): what its memory estimate counts (:func:`~neuflow.backends.base.family`).
+        self.architecture = meta.get("neuflow_architecture", "neuflow_v1")
 
     def __call__(self, img0: Tensor, img1: Tensor) -> Tensor:
         b, _, h, w = img0.shape

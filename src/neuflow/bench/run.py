@@ -115,12 +115,12 @@ def _refines(model: NeuFlow, asked: Sequence[str]) -> list[str]:
     return list(dict.fromkeys("none" if resolve_refine(r, model) is None else "variational" for r in asked))
 
 
-def _check_memory(config: BenchConfig, device: torch.device, refine: bool) -> None:
+def _check_memory(config: BenchConfig, device: torch.device, refine: bool, architecture: str) -> None:
     """Refuse, before anything runs, a size whose frames and network pass (and the variational stage,
     with ``refine``) would not fit in the device's memory (:mod:`neuflow.core.memory`)."""
     have = available_bytes(device)
     for h, w in config.sizes:
-        need = 2 * config.batch * 3 * h * w * 4 + inference_bytes(config.batch, h, w)
+        need = 2 * config.batch * 3 * h * w * 4 + inference_bytes(config.batch, h, w, architecture)
         if refine:  # it runs on the CPU: counted with the network, a little cautious on a GPU
             need += refine_bytes(config.batch, pyramid_sizes(h, w, VariationalParams()))
         if have is not None and need > have:
@@ -177,7 +177,9 @@ def run_benchmark(models: Mapping[str, NeuFlow], config: BenchConfig, *, accurac
         raise InputError("models is empty: give at least one NeuFlow variant by name")
     load_start = _load_average()
     device = torch.device(config.device)
-    _check_memory(config, device, any(r != "none" for m in models.values() for r in _refines(m, config.refines)))
+    families = {architecture_of(m) for m in models.values()}
+    _check_memory(config, device, any(r != "none" for m in models.values() for r in _refines(m, config.refines)),
+                  "neuflow_v2" if "neuflow_v2" in families else "neuflow_v1")  # the larger, models run one by one
     models = {k: copy.deepcopy(m).eval() if m.training else m for k, m in models.items()}  # never switched
     say = progress or (lambda line: None)
     saved_threads, saved_cv = torch.get_num_threads(), cv2.getNumThreads()

@@ -7,7 +7,7 @@ import contextlib
 import signal
 from typing import Iterator
 
-from ..hub.registry import FETCH_DEADLINE, MAX_DOWNLOAD_BYTES
+from ..hub.registry import FETCH_DEADLINE, FETCH_SOURCES, MAX_DOWNLOAD_BYTES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -33,6 +33,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     fetch.add_argument("names", nargs="+", metavar="NAME", help="registry names (see neuflow weights list)")
     fetch.add_argument("--force", action="store_true", help="download again even if cached")
     fetch.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    fetch.add_argument("--source", choices=FETCH_SOURCES, default="github",
+                       help="github (default): the file's source repository, or NEUFLOW_WEIGHTS_URL; hub: the "
+                            "Hugging Face Hub's copy (v2_mixed; a safetensors file, needs the safetensors package; "
+                            "HF_ENDPOINT honoured)")
     fetch.set_defaults(func=_fetch)
     path = actions.add_parser("path", help="print the file of NAME (an error if it is not fetched yet)")
     path.add_argument("name", metavar="NAME")
@@ -40,8 +44,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _list(args: argparse.Namespace) -> int:
+    from ..core.errors import DownloadError
     from ..core.fileio import sweep_leftovers
-    from ..hub.registry import WEIGHTS, is_available, weights_dir, weights_path
+    from ..hub.digests import recorded_digest
+    from ..hub.registry import WEIGHTS, is_available, neuflow_home, weights_dir, weights_path
 
     sweep_leftovers(weights_dir())  # temporary files of a killed fetch
 
@@ -53,6 +59,8 @@ def _list(args: argparse.Namespace) -> int:
         print(f"  model     {info.builder} ({info.num_params:,} parameters)")
         if info.url:
             print(f"  source    {info.url}")
+        if info.hub_url:
+            print(f"  hub       {info.hub_url} (--source hub)")
         print(f"  trained   {info.training_data}")
         print(f"  licence   {info.license}")
         metrics = ", ".join(f"{k} {v:g}" for k, v in info.metrics.items())
@@ -66,6 +74,14 @@ def _list(args: argparse.Namespace) -> int:
                                                                           "state-dict load)")
         on_disk = f"; file on disk: {_sha256(where)}" if where.is_file() else ""
         print(f"  sha256    registered: {registered}{on_disk}")
+        for file_name in filter(None, (None if info.bundled else info.file_name, info.hub_file_name)):
+            record = neuflow_home() / "digests" / f"{file_name}.sha256"
+            try:
+                digest = recorded_digest(record)
+            except DownloadError as exc:
+                digest = f"unreadable ({exc})"
+            if digest is not None:  # trust on first use: what every later fetch of this file must match
+                print(f"  recorded  {file_name}: {digest} (at its first fetch: {record})")
     return 0
 
 
@@ -97,16 +113,25 @@ def _sigterm_interrupts() -> Iterator[None]:
 
 
 def _fetch(args: argparse.Namespace) -> int:
-    from ..hub.registry import fetch_command, fetch_weights, is_available, weights_info
+    from ..core.errors import InputError
+    from ..hub.registry import WEIGHTS, fetch_command, fetch_weights, weights_dir, weights_info
 
     infos = {weights_info(name).name: weights_info(name) for name in args.names}  # all checked before any download
+    hub = args.source == "hub"
+    lacking = [info.name for info in infos.values() if hub and not info.bundled and info.hub_repo is None]
+    if lacking:
+        raise InputError(f"--source hub: {', '.join(lacking)} have no Hugging Face Hub source (entries with one: "
+                         f"{', '.join(i.name for i in WEIGHTS.values() if i.hub_repo) or 'none'}); fetch them "
+                         "without --source hub")
     for info in infos.values():
-        cached = is_available(info.name) and not args.force
+        cached = not (info.bundled or args.force) and (weights_dir() / (info.hub_file_name if hub else
+                                                                        info.file_name)).is_file()
         with _sigterm_interrupts():
-            path = fetch_weights(info.name, force=args.force, progress=not args.no_progress)
+            path = fetch_weights(info.name, force=args.force, progress=not args.no_progress, source=args.source)
+        again = f"`{fetch_command(info.name)}{' --source hub' if hub else ''} --force`"
         note = ("bundled" if info.bundled else
-                f"already cached and checked; `{fetch_command(info.name)} --force` downloads it again" if cached else
-                f"downloaded from {info.url}")
+                f"already cached and checked; {again} downloads it again" if cached else
+                f"downloaded from {info.hub_url if hub else info.url}")
         print(f"{info.name}: {path} ({note})")
     return 0
 

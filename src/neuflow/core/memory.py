@@ -9,16 +9,36 @@ from pathlib import Path
 import torch
 
 #: Peak memory of one fp32 inference per pixel of the (padded) network input, beyond the fixed cost
-#: of the process: measured with NeuFlow v1 on CPU as about 305 bytes per pixel between 384x512 and
-#: 768x1024 (peak resident set 328 MB and 508 MB), rounded up.
-BYTES_PER_PIXEL = 340
+#: of the process, by family. NeuFlow v1: about 305 bytes per pixel between 384x512 and 768x1024
+#: (peak resident set 328 MB and 508 MB), 237 at 1536x2048 (its global matching at 1/16 runs as fused
+#: attention, which keeps no h*w x h*w matrix), rounded up to 340. NeuFlow v2: the part that grows
+#: with the pixels, about 410-445 bytes per pixel between 512x704 and 768x1024, rounded up to 500;
+#: its correlation volumes grow with the square (:data:`CORRELATION_BYTES`). Measured on one AMD EPYC
+#: (Zen 3) core, random weights, batch 1.
+BYTES_PER_PIXEL = {"neuflow_v1": 340, "neuflow_v2": 500}
+#: NeuFlow v2's all-pairs correlation volumes (:func:`neuflow.models.correlation.correlation_volume`),
+#: at 1/8 and at 1/16: ``(h*w)^2`` fp32 entries each, so 4 bytes per entry; they dominate from about
+#: 768x1024 on (1.04 GB estimated, 0.96 GB measured above the fixed cost; 2000x3000: 35 GB).
+CORRELATION_BYTES = 4
 
 
-def inference_bytes(pairs: int, height: int, width: int) -> int:
-    """Estimated peak memory of running ``pairs`` image pairs of ``height x width`` through the network."""
+def inference_bytes(pairs: int, height: int, width: int, architecture: str = "neuflow_v1") -> int:
+    """Estimated peak memory of running ``pairs`` image pairs of ``height x width`` through a network
+    of the ``architecture`` family (``"neuflow_v1"`` or ``"neuflow_v2"``).
+
+    Example:
+        >>> inference_bytes(1, 768, 1024, "neuflow_v2") > 3 * inference_bytes(1, 768, 1024)
+        True
+    """
+    if architecture not in BYTES_PER_PIXEL:
+        raise ValueError(f"architecture must be one of {sorted(BYTES_PER_PIXEL)}, got {architecture!r}")
     h = -(-height // 16) * 16
     w = -(-width // 16) * 16
-    return pairs * h * w * BYTES_PER_PIXEL
+    per_pair = h * w * BYTES_PER_PIXEL[architecture]
+    if architecture == "neuflow_v2":
+        n8, n16 = (h // 8) * (w // 8), (h // 16) * (w // 16)
+        per_pair += CORRELATION_BYTES * (n8 * n8 + n16 * n16)
+    return pairs * per_pair
 
 
 #: Peak memory of the variational stage after the network (:mod:`neuflow.flow.variational`), which runs

@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from ..core.distributed import Job
 from ..core.memory import available_bytes, gib, inference_bytes, refine_bytes
-from ..backends import FlowBackend, FlowFn, FunctionBackend, open_backend
+from ..backends import FlowBackend, FlowFn, FunctionBackend, family, open_backend
 from ..core.checks import check_finite_flow
 from ..data.base import describe_sample
 from ..data.registry import PROTOCOLS, WithOcclusion, build_dataset  # noqa: F401 (re-exported)
@@ -167,7 +167,7 @@ def _check_memory(backend: FlowBackend, i: int, dataset: Any, height: int, width
                   params: VariationalParams | None = None) -> None:
     """Refuse a sample whose network pass (and variational stage, ``params``) would not fit in the
     device's memory (before running it)."""
-    need = 2 * height * width * 3 * 4 + inference_bytes(1, height, width)
+    need = 2 * height * width * 3 * 4 + inference_bytes(1, height, width, family(backend))
     if params is not None:  # on the CPU: counted with the network, a little cautious on a GPU
         need += refine_bytes(1, pyramid_sizes(height, width, params))
     have = available_bytes(backend.device)

@@ -40,7 +40,8 @@ from torch import Tensor
 
 from ..core.bounded import short_repr
 from ..core.fileio import atomic_path
-from .torchfile import MAX_INFLATION, check_archive, check_state, check_tensors  # noqa: F401 (re-exported)
+from .torchfile import (MAX_INFLATION, check_archive, check_state, check_tensors,  # noqa: F401 (re-exported)
+                        is_safetensors, read_safetensors)
 from ..core.errors import CheckpointError, InputError, MissingFileError
 from ..core.options import ARCHITECTURES, check_choice, check_int
 from ..models import ARCHITECTURES as NETWORKS
@@ -83,8 +84,8 @@ def read_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
 
     Raises:
         MissingFileError: the file does not exist.
-        CheckpointError: the file is not a PyTorch checkpoint, holds no state dict, or a weight that
-            is not a tensor or not finite.
+        CheckpointError: the file is not a PyTorch checkpoint (nor a safetensors file, which is read
+            too), holds no state dict, or a weight that is not a tensor or not finite.
 
     Example:
         >>> from neuflow.hub.registry import resolve_weights
@@ -96,17 +97,10 @@ def read_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
     path = Path(path)
     if not path.is_file():
         raise MissingFileError(f"checkpoint not found: {path}")
-    check_archive(path)
-    try:
-        with _allow_namespace():  # ptlflow's Lightning checkpoints keep argparse.Namespace hyper-parameters
-            obj = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:  # torch raises many types for corrupt/foreign files
-        # torch's first sentence says what failed; the rest suggests weights_only=False, which is
-        # exactly what an untrusted file must not get
-        msg = str(exc).strip().splitlines()[0].split(". ")[0] if str(exc).strip() else type(exc).__name__
-        raise CheckpointError(
-            f"{path} is not a readable PyTorch checkpoint (corrupt, truncated, or holding objects other than "
-            f"tensors and plain containers): {msg[:300]}") from exc
+    if is_safetensors(path):  # the Hugging Face Hub's format (a PyTorchModelHubMixin model's model.safetensors)
+        obj = {k: v.to(map_location) for k, v in read_safetensors(path).items()}
+    else:
+        obj = _torch_load(path, map_location)
     if not isinstance(obj, Mapping):
         raise CheckpointError(f"{path} holds a {type(obj).__name__}, expected a dict with a NeuFlow state dict")
     check_tensors(obj, path)  # every tensor of the file (ema, optimizer state...) before any value is read
@@ -131,6 +125,21 @@ def read_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
         ckpt["ema"] = official_keys(ckpt["ema"])
         check_state(ckpt["ema"], path)
     return ckpt
+
+
+def _torch_load(path: Path, map_location: str | torch.device) -> Any:
+    """``torch.load(weights_only=True)`` after the archive check, its failures as one CheckpointError line."""
+    check_archive(path)
+    try:
+        with _allow_namespace():  # ptlflow's Lightning checkpoints keep argparse.Namespace hyper-parameters
+            return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # torch raises many types for corrupt/foreign files
+        # torch's first sentence says what failed; the rest suggests weights_only=False, which is
+        # exactly what an untrusted file must not get
+        msg = str(exc).strip().splitlines()[0].split(". ")[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(
+            f"{path} is not a readable PyTorch checkpoint (corrupt, truncated, or holding objects other than "
+            f"tensors and plain containers): {msg[:300]}") from exc
 
 
 def trained_state(ckpt: Mapping[str, Any], *, use_ema: bool = False, source: str = "checkpoint") -> dict[str, Tensor]:

@@ -22,7 +22,9 @@ Nothing here downloads unless asked: :func:`resolve_weights` with ``download=Tru
 :func:`fetch_weights` (``neuflow weights fetch NAME``). Files are cached in :func:`weights_dir`:
 ``$NEUFLOW_HOME/weights``, by default ``~/.cache/neuflow/weights`` (``$XDG_CACHE_HOME`` honoured).
 ``$NEUFLOW_WEIGHTS_URL`` replaces the base URL of every file: ``$NEUFLOW_WEIGHTS_URL/<file name>``
-(a mirror, for sites without GitHub access; ``file://`` URLs work too).
+(a mirror, for sites without GitHub access; ``file://`` URLs work too). Entries with a ``hub_repo``
+(``v2_mixed``) can also be fetched from the Hugging Face Hub (``fetch_weights(name, source="hub")``,
+``$HF_ENDPOINT`` honoured): a safetensors file, cached beside the source's under its own name.
 
 Example:
     >>> from neuflow.hub.registry import NeuFlowWeights, resolve_weights
@@ -45,7 +47,7 @@ from typing import Any, NamedTuple, Union
 from . import digests
 from ..core.errors import CheckpointError, DownloadError, InputError, MissingFileError
 from ..core.options import MODEL_VARIANTS, check_choice
-from .weights_info import HOME_ENV, URL_ENV, ImageTransform, WeightsInfo
+from .weights_info import HOME_ENV, HUB_ENV, URL_ENV, ImageTransform, WeightsInfo
 
 #: Where the official v1 repository keeps its weight files (its root, branch main).
 OFFICIAL_BASE_URL = "https://github.com/neufieldrobotics/NeuFlow/raw/main"
@@ -153,7 +155,8 @@ class NeuFlowWeights(Enum):
                       "inference example", license="Apache-2.0 (official NeuFlow v2 repository)",
         metrics={}, metrics_source="none published for this file in a form this project has checked",
         description="official v2 weights trained on multiple datasets: the official demo's choice",
-        refine="none", iterations={"iters_s16": 1, "iters_s8": 8})
+        refine="none", iterations={"iters_s16": 1, "iters_s8": 8},
+        hub_repo="Study-is-happy/neuflow-v2")  # the official README: infer_hf.py loads neuflow_mixed.pth from the Hub
     DEFAULT = SYNTHETIC
 
     @classmethod
@@ -271,12 +274,21 @@ def weights_dir() -> Path:
     return neuflow_home() / "weights"
 
 
+#: Where :func:`fetch_weights` downloads from: the file's source repository (``base_url``, or
+#: ``$NEUFLOW_WEIGHTS_URL``), or the Hugging Face Hub for the entries that have a ``hub_repo``.
+FETCH_SOURCES = ("github", "hub")
+
+
 def weights_path(name: str | NeuFlowWeights | WeightsInfo) -> Path:
-    """Where the file of ``name`` is (bundled) or would be once fetched (cache); it may not exist yet."""
+    """Where the file of ``name`` is (bundled) or would be once fetched (cache); it may not exist yet.
+    The source's file wins; the Hub's (:attr:`WeightsInfo.hub_file_name`) where only it is cached."""
     info = name if isinstance(name, WeightsInfo) else weights_info(name)
     if info.bundled:
         return Path(str(resources.files("neuflow") / "weights" / info.file_name))
-    return weights_dir() / info.file_name
+    path = weights_dir() / info.file_name
+    if not path.is_file() and info.hub_file_name and (weights_dir() / info.hub_file_name).is_file():
+        return weights_dir() / info.hub_file_name
+    return path
 
 
 def default_weights_path() -> Path | None:
@@ -369,7 +381,7 @@ def resolve_weights(weights: WeightsArg, *, download: bool = False, progress: bo
 
 
 def fetch_weights(name: str | NeuFlowWeights, *, force: bool = False, progress: bool = True, timeout: float = 60.0,
-                  deadline: float = FETCH_DEADLINE) -> Path:
+                  deadline: float = FETCH_DEADLINE, source: str = "github") -> Path:
     """Download the registry file ``name`` into the cache (once) and return its path.
 
     The download goes to a temporary file next to its destination and is renamed into place
@@ -390,8 +402,13 @@ def fetch_weights(name: str | NeuFlowWeights, *, force: bool = False, progress: 
         progress: show a progress bar (stderr).
         timeout: seconds to wait for the server on each read.
         deadline: seconds the whole download may take.
+        source: ``"github"`` (the file's source repository, or ``$NEUFLOW_WEIGHTS_URL``) or ``"hub"``
+            (the Hugging Face Hub's copy, ``$HF_ENDPOINT`` honoured, for entries with a ``hub_repo``: a
+            safetensors file, read with the ``safetensors`` package; the source's git blob digest
+            does not apply to it, its SHA-256 is recorded on first use as for any file).
 
     Raises:
+        InputError: ``source`` is unknown, or ``"hub"`` for an entry without a Hub repository.
         DownloadError: the file cannot be downloaded or is not the expected NeuFlow weights, or
             the cached file is not usable.
     """
@@ -399,30 +416,41 @@ def fetch_weights(name: str | NeuFlowWeights, *, force: bool = False, progress: 
     from ..core.fileio import sweep_leftovers
 
     info = weights_info(name)
-    path = weights_path(info.name)
+    check_choice("source", source, FETCH_SOURCES)
     if info.bundled:
         return weights_file(info.name)
+    hub = source == "hub"
+    if hub and info.hub_repo is None:
+        with_hub = ", ".join(i.name for i in WEIGHTS.values() if i.hub_repo) or "none"
+        raise InputError(f"weights '{info.name}' have no Hugging Face Hub source (entries with one: {with_hub}); "
+                         f"fetch them from their source: `{fetch_command(info.name)}`")
+    file_name = info.hub_file_name if hub else info.file_name
+    url, git_blob = (info.hub_url, None) if hub else (info.url, info.git_blob_sha1)
+    path = weights_dir() / file_name
     sweep_leftovers(path.parent)  # temporary files of a killed fetch
-    record = neuflow_home() / "digests" / f"{info.file_name}.sha256"  # trust on first use (neuflow.hub.digests)
+    record = neuflow_home() / "digests" / f"{file_name}.sha256"  # trust on first use (neuflow.hub.digests)
+    again = f"`{fetch_command(info.name)}{' --source hub' if hub else ''} --force`"
     if path.is_file() and not force:
         try:
-            digests.check_git_blob(path, info.git_blob_sha1)
+            digests.check_git_blob(path, git_blob)
             _verify(path)
-            digests.remember(record, digests.check_recorded(path, record, name=info.file_name))
+            digests.remember(record, digests.check_recorded(path, record, name=file_name))
         except CheckpointError as exc:
-            raise DownloadError(f"the cached file is not usable: {exc}; download it again with "
-                                f"`{fetch_command(info.name)} --force`") from exc
+            raise DownloadError(f"the cached file is not usable: {exc}; download it again with {again}") from exc
         return path
-    assert info.url is not None
+    assert url is not None
     found: list[str] = []
 
     def verify(tmp: Path) -> None:
-        digests.check_git_blob(tmp, info.git_blob_sha1)  # the digest its source's git records, where known
-        found.append(digests.check_recorded(tmp, record, name=info.file_name))
+        digests.check_git_blob(tmp, git_blob)  # the digest its source's git records, where known
+        found.append(digests.check_recorded(tmp, record, name=file_name))
         _verify(tmp)
-    download_verified(info.url, path, sha256=info.sha256, verify=verify, progress=progress,
+    other = (f"set {HUB_ENV} to a Hub mirror, or fetch it from its source (without --source hub)" if hub else
+             f"set {URL_ENV} to a mirror" + (", or fetch it from the Hugging Face Hub (--source hub)"
+                                             if info.hub_repo else ""))
+    download_verified(url, path, sha256=None if hub else info.sha256, verify=verify, progress=progress,
                       timeout=timeout, deadline=deadline, max_bytes=MAX_DOWNLOAD_BYTES,
-                      hint=f"set {URL_ENV} to a mirror, or download {info.file_name} yourself and pass its path")
+                      hint=f"{other}, or download {file_name} yourself and pass its path")
     digests.remember(record, found[-1])
     return path
 

@@ -14,6 +14,11 @@ every load accepts:
   sparse, quantised, nested or complex; so every later value check costs at most the file's size;
 * :func:`check_state`: every state-dict value a tensor, every floating-point weight finite in
   float32 (the model's dtype: a float64 1e300 becomes inf there), BatchNorm running variances >= 0.
+
+A safetensors file (the Hugging Face Hub's format: a JSON header of names, dtypes, shapes and byte
+ranges, then the raw data, nothing executable) is read by :func:`read_safetensors` instead of
+``torch.load``; the ``safetensors`` package checks that every range lies in the file and that the
+ranges do not overlap, and the same :func:`check_tensors` / :func:`check_state` follow.
 """
 
 from __future__ import annotations
@@ -47,6 +52,37 @@ def check_archive(path: Path) -> None:
         raise CheckpointError(f"{path}: its zip entries declare {declared} bytes uncompressed, more than "
                               f"{MAX_INFLATION}x the file's {size} bytes ({packed} of {len(infos)} entries "
                               "compressed; torch.save stores them uncompressed): refused before loading")
+
+
+def is_safetensors(path: Path) -> bool:
+    """True for a file laid out as safetensors: an 8-byte little-endian header length that fits in
+    the file, then a JSON object (``{``). A zip checkpoint starts with ``PK``, a legacy one with a
+    pickle opcode."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(9)
+        size = path.stat().st_size
+    except OSError:
+        return False
+    return len(head) == 9 and head[8:9] == b"{" and 8 + int.from_bytes(head[:8], "little") <= size
+
+
+def read_safetensors(path: Path) -> dict[str, torch.Tensor]:
+    """The tensors of a safetensors file, on the CPU (:func:`is_safetensors`).
+
+    Raises:
+        CheckpointError: the ``safetensors`` package is not installed, or the file is damaged.
+    """
+    try:
+        from safetensors.torch import load_file
+    except ImportError as exc:
+        raise CheckpointError(f"{path} is a safetensors file: reading it needs the safetensors package "
+                              "(pip install safetensors, or pip install 'neuflow[hub]')") from exc
+    try:
+        return load_file(str(path), device="cpu")
+    except Exception as exc:  # safetensors raises its own SafetensorError, and OSError / ValueError
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise CheckpointError(f"{path} is not a readable safetensors file: {reason[:300]}") from exc
 
 
 def check_tensors(obj: Any, path: Path | str) -> None:

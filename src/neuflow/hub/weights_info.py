@@ -15,6 +15,9 @@ from ..core.options import MODEL_VARIANTS, REFINE_METHODS, check_choice, check_i
 
 #: Environment variables: the cache folder, and a mirror replacing every file's base URL.
 HOME_ENV, URL_ENV = "NEUFLOW_HOME", "NEUFLOW_WEIGHTS_URL"
+#: The Hugging Face Hub's address, and the variable that replaces it (huggingface_hub's own, so a site's
+#: Hub mirror serves neuflow too); the file a ``PyTorchModelHubMixin`` model keeps its weights in.
+HUB_ENDPOINT, HUB_ENV, HUB_FILE = "https://huggingface.co", "HF_ENDPOINT", "model.safetensors"
 _HEX40 = re.compile(r"^[0-9a-f]{40}$")
 
 
@@ -50,6 +53,9 @@ class WeightsInfo:
         refine_passes: the passes of the network's 1/8 refinement these weights run with by default
             (``NeuFlow.forward(..., refine_passes=None)``): the number they were trained or measured
             with (the official model: 1). NeuFlow v1 only.
+        hub_repo: the Hugging Face Hub repository that holds the same weights as a ``PyTorchModelHubMixin``
+            model (its :data:`HUB_FILE`), where there is one: a second source,
+            ``neuflow weights fetch NAME --source hub``, cached as :attr:`hub_file_name`.
         iterations: the iteration counts these weights run with by default, by the name of the
             network's ``forward`` argument, for families whose counts are not ``refine_passes``
             (NeuFlow v2: ``{"iters_s16": 1, "iters_s8": 8}``, the official defaults); the builder
@@ -74,6 +80,7 @@ class WeightsInfo:
     git_blob_sha1: str | None = None
     source_file_name: str | None = None
     iterations: Mapping[str, int] = field(default_factory=dict)
+    hub_repo: str | None = None
 
     def __post_init__(self) -> None:
         check_choice("refine", self.refine, REFINE_METHODS, subject=f"WeightsInfo {self.name}: ")
@@ -91,7 +98,7 @@ class WeightsInfo:
         return {"num_params": self.num_params, "training_data": self.training_data, "license": self.license,
                 "metrics": dict(self.metrics), "metrics_source": self.metrics_source, "refine": self.refine,
                 "refine_passes": self.refine_passes, "iterations": dict(self.iterations), "builder": self.builder,
-                "description": self.description, "git_blob_sha1": self.git_blob_sha1}
+                "description": self.description, "git_blob_sha1": self.git_blob_sha1, "hub_repo": self.hub_repo}
 
     @property
     def bundled(self) -> bool:
@@ -109,6 +116,21 @@ class WeightsInfo:
             return f"{mirror.rstrip('/')}/{self.file_name}"
         assert self.base_url is not None
         return f"{self.base_url.rstrip('/')}/{self.source_file_name or self.file_name}"
+
+
+    @property
+    def hub_url(self) -> str | None:
+        """The file's URL on the Hugging Face Hub (``$HF_ENDPOINT`` in place of huggingface.co when
+        set), or None where the entry has no Hub repository."""
+        if self.hub_repo is None:
+            return None
+        endpoint = os.environ.get(HUB_ENV) or HUB_ENDPOINT
+        return f"{endpoint.rstrip('/')}/{self.hub_repo}/resolve/main/{HUB_FILE}"
+
+    @property
+    def hub_file_name(self) -> str | None:
+        """The cached name of the Hub's file (a safetensors file: another file than the ``.pth``)."""
+        return None if self.hub_repo is None else f"{self.file_name.rsplit('.', 1)[0]}.safetensors"
 
 
 class ImageTransform:

@@ -21,7 +21,7 @@ from torch import Tensor
 
 from ..core.checks import check_resize, network_size, resized_size
 from ..core.memory import available_bytes, gib, inference_bytes, refine_bytes
-from ..backends import FlowBackend, check_output, open_backend
+from ..backends import FlowBackend, check_output, family, open_backend
 from ..core.errors import InputError
 from ..models import FrameFeatures
 from ..core.options import (CHANNEL_ORDERS, PADDINGS, Backend, ChannelOrder, FlowOutput, Precision, RefineStage,
@@ -121,7 +121,7 @@ class _Runner:
         """Refuse inputs whose conversion, network pass and refinement would not fit in memory (the
         refinement runs on the CPU at the input size, whatever ``max_side`` / ``scale``)."""
         pairs = max(n_images - 1, 1)
-        need = n_images * (size[0] * size[1] * 3 * 4) + inference_bytes(pairs, *net_size)
+        need = n_images * (size[0] * size[1] * 3 * 4) + inference_bytes(pairs, *net_size, family(self.backend))
         refine = 0 if self.refine is None else refine_bytes(pairs, pyramid_sizes(*size, self.refine))
         checks = [(self.device, need + refine)] if self.device.type == "cpu" else \
             [(self.device, need), (torch.device("cpu"), refine)]

@@ -32,7 +32,7 @@ def correlation_volume(feat0: Tensor, feat1: Tensor) -> Tensor:
     b, c, h, w = feat0.shape
     f0 = feat0.float().flatten(2).transpose(1, 2)  # [B, h*w, C]
     f1 = feat1.float().flatten(2)  # [B, C, h*w]
-    corr = torch.bmm(f0, f1) / math.sqrt(c)  # [B, h*w, h*w]
+    corr = torch.bmm(f0, f1).div_(math.sqrt(c))  # [B, h*w, h*w]; in place: one volume in memory, not two
     return corr.reshape(b * h * w, 1, h, w)
 
 
